@@ -160,6 +160,12 @@ def train_cmd(
     max_minutes: float | None = typer.Option(None, "--max-minutes", help="Stop (with a "
                                              "checkpoint) after this wall time; --resume goes on."),
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT/checkpoint.pt."),
+    init_from: Path | None = typer.Option(None, "--init-from", help="Fine-tune: start from "
+                                          "this checkpoint's weights (fresh optimiser)."),
+    warmup_steps: int = typer.Option(200, "--warmup-steps", help="Linear learning-rate "
+                                     "warm-up steps."),
+    pos_weight: float = typer.Option(3.0, "--pos-weight", help="Weight of rim pixels in the "
+                                     "cross-entropy."),
     synthetic: bool = typer.Option(False, "--synthetic", help="Tiny synthetic frames instead "
                                    "of rendered ones (a smoke run)."),
     export: Path | None = typer.Option(None, "--export", help="Do not train: turn this "
@@ -168,12 +174,26 @@ def train_cmd(
                                             "weights file (default: the package's shipped one)."),
     threshold: float | None = typer.Option(None, "--threshold", help="With --export: rim "
                                            "threshold to store (default: calibration.json)."),
+    calibrate: Path | None = typer.Option(None, "--calibrate", help="Do not train: redo this "
+                                          "checkpoint's threshold calibration with the current "
+                                          "post-processing (writes calibration.json)."),
+    calibrate_frames: int | None = typer.Option(None, "--calibrate-frames", help="With "
+                                                "--calibrate: validation frames to use "
+                                                "(default: all)."),
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
     """Build the data set and train the LunaNet U-Net (or, with --export, ship a checkpoint)."""
     from lunanet.detect import train as tr
 
+    if calibrate is not None:
+        payload = tr.recalibrate(calibrate, n_frames=calibrate_frames, progress=not quiet)
+        write_json(json_path, payload)
+        rows = [(f"threshold {r['threshold']}", f"P {r['precision']:.3f} R {r['recall']:.3f} "
+                 f"F1 {r['f1']:.3f}") for r in payload["table"]]
+        print_table([*rows, ("best threshold", payload["best_threshold"]),
+                     ("frames", payload["n_frames"])], quiet)
+        return
     if export is not None:
         payload = tr.export_weights(export, weights_out, threshold=threshold)
         write_json(json_path, payload)
@@ -185,6 +205,8 @@ def train_cmd(
         dataset=tr.DatasetConfig(n_frames=frames, seed=seed),
         width=width, steps=steps, batch_size=batch_size, lr=lr, val_every=val_every,
         checkpoint_every_s=checkpoint_every_s, threads=threads, seed=seed, synthetic=synthetic,
+        warmup_steps=warmup_steps, pos_weight=pos_weight,
+        init_from=None if init_from is None else str(init_from),
     )
     result = tr.train(cfg, resume=resume, progress=not quiet, max_minutes=max_minutes)
     payload = result.to_dict()

@@ -155,3 +155,98 @@ def test_bad_config_is_rejected(kwargs: dict) -> None:
 
 def test_fit_ellipse_needs_five_points() -> None:
     assert fit_ellipse(np.zeros((4, 2))) is None
+
+
+# --- Rims traced from crater floors and from skeleton arcs (beyond the paper's contours) ---
+
+
+def _found(found, ring, tol=1.0):
+    """Whether some detection has the ring's centre and mean radius to ``tol`` px."""
+    r = np.sqrt(ring[2] * ring[3])
+    return any(np.hypot(e.x - ring[0], e.y - ring[1]) <= tol and abs(e.radius - r) <= tol
+               for e in found)
+
+
+def test_overlapping_thick_rims_are_traced_to_a_third_of_a_pixel() -> None:
+    # Thick, overlapping bands: the skeleton's cycles are pulled off the rims where they meet;
+    # rays from each floor find the band midpoints.
+    rings = [(80.0, 100.0, 14.0, 14.0, 0.0), (106.0, 100.0, 12.0, 12.0, 0.0),
+             (95.0, 120.0, 8.0, 8.0, 0.0)]
+    p = prob_map(rings, (200, 200), width=4)
+    found = probability_to_ellipses(p)
+    assert len(found) == 3 and all(_found(found, r, tol=0.3) for r in rings[:2])
+    assert _found(found, rings[2], tol=1.5)  # cut by both others: a contour fit
+
+
+def test_small_thick_ring_passes_the_eccentricity_rule() -> None:
+    ring = (40.3, 41.6, 4.6, 4.6, 0.0)
+    found = probability_to_ellipses(prob_map([ring], (80, 80), width=3))
+    assert len(found) == 1 and _found(found, ring, tol=0.6)
+
+
+def test_small_craters_inside_a_floor_do_not_hide_the_big_rim() -> None:
+    big = (100.0, 100.0, 30.0, 30.0, 0.0)
+    inner = [(95.0, 92.0, 5.0, 5.0, 0.0), (108.0, 106.0, 6.0, 6.0, 0.0),
+             (100.0, 100.0, 5.5, 5.5, 0.0)]
+    found = probability_to_ellipses(prob_map([big, *inner], (200, 200), width=3))
+    assert all(_found(found, r) for r in [big, *inner])
+
+
+def test_a_big_rim_broken_by_gaps_is_found_from_its_arcs() -> None:
+    ring = (100.0, 100.0, 32.0, 31.0, 0.4)
+    p = prob_map([ring], (200, 200), width=3)
+    yy, xx = np.mgrid[0:200, 0:200]
+    ang = np.arctan2(yy - 100.0, xx - 100.0)
+    for lo in (0.3, 2.4, 4.4):  # three gaps of 0.5 rad (30% of the rim missing in all)
+        gap = (np.mod(ang - lo, 2 * np.pi) < 0.5) & (np.hypot(yy - 100, xx - 100) > 20)
+        p[gap] = 0.02
+    floor_only = PostprocessConfig(arc_fit=False, hole_close_px=())
+    assert not _found(probability_to_ellipses(p, floor_only), ring)
+    assert _found(probability_to_ellipses(p), ring)
+
+
+def test_floor_and_arc_steps_add_no_false_rims_on_blobs_and_lines() -> None:
+    p = np.full((200, 200), 0.02, np.float32)
+    cv2.line(p, (10, 20), (190, 160), 0.97, 3)
+    cv2.line(p, (10, 180), (190, 30), 0.97, 3)  # crossing lines
+    tri = np.array([[40, 170], [160, 170], [100, 66]], np.int32)
+    cv2.polylines(p, [tri], True, 0.97, 3)  # a triangular "floor"
+    cv2.circle(p, (50, 60), 6, 0.97, -1)  # filled blob
+    assert probability_to_ellipses(p) == []
+
+
+def test_batched_fit_equals_the_opencv_fit() -> None:
+    from lunanet.detect.postprocess import fit_ellipses_batched
+
+    rng = np.random.default_rng(3)
+    k, n = 30, 40
+    sets = [ellipse_points(*rng.uniform(20, 200, 2), a, a * rng.uniform(0.6, 1.0),
+                           rng.uniform(0, np.pi), n=n) for a in rng.uniform(4, 40, k)]
+    pts = np.stack(sets) + rng.normal(0, 0.3, (k, n, 2))
+    mask = rng.random((k, n)) > 0.3
+    mask[0, 4:] = False  # 4 points: no fit
+    ell, res = fit_ellipses_batched(pts, mask)
+    assert np.all(np.isnan(ell[0])) and np.isnan(res[0])
+    for i in range(1, k):
+        e, r = fit_ellipse(pts[i, mask[i]])
+        np.testing.assert_allclose(ell[i, :4], e.as_array()[:4], atol=1e-4)
+        assert abs(np.angle(np.exp(2j * (ell[i, 4] - e.theta)))) < 1e-4
+        assert abs(res[i] - r) < 1e-4
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"hole_extra_thresholds": (1.2,)}, {"hole_rays": 4}, {"hole_min_valid": 0.0},
+     {"hole_max_band_px": 0.0}, {"hole_close_px": (0,)}, {"hole_close_px": (1.5,)},
+     {"arc_min_length_px": 2}, {"arc_max_candidates": 0}, {"arc_min_radius_px": -1.0}],
+)
+def test_bad_floor_and_arc_config_is_rejected(kwargs: dict) -> None:
+    with pytest.raises(ConfigError):
+        PostprocessConfig(**kwargs)
+
+
+def test_maps_with_thousands_of_floors_are_sampled_in_chunks() -> None:
+    # 1,600 small rings: more rays than one OpenCV remap call may take (32,767 rows).
+    rings = [(8.0 + 16 * i, 8.0 + 16 * j, 4.5, 4.5, 0.0) for i in range(40) for j in range(40)]
+    found = probability_to_ellipses(prob_map(rings, (640, 640), width=2))
+    assert len(found) >= 0.95 * len(rings)

@@ -18,6 +18,22 @@ them implicit:
   a ridge, a spur) still fits *some* ellipse; fits whose mean distance from the contour
   points exceeds ``max_residual_px`` are rejected.
 
+* **Rims are also traced outward from crater floors** (``hole_fit``, on by default). The
+  contour step fails where the network's rim bands are a few pixels thick: a small crater's
+  skeleton is a jagged polygon whose fit is too eccentric, and touching rims (or a spur to a
+  neighbour) join into one contour that no ellipse fits. A crater floor, though, is an
+  enclosed region below the threshold. From each such region (4-connected, not touching the
+  frame edge) ``hole_rays`` rays are cast from its centroid; on each ray the rim band is the
+  first stretch above the threshold, its ends located to sub-pixel precision by linear
+  interpolation, and its midpoint is a rim point. Rays whose band is wider than
+  ``max(hole_max_band_px, hole_max_band_frac * r)`` (they ran along a touching rim) are
+  dropped; with at least ``hole_min_valid`` of the rays kept, an ellipse is fitted to the
+  midpoints, re-cast once from the fitted centre, and passes the same residual, size and
+  eccentricity tests as a contour fit. The floors are also found at the thresholds in
+  ``hole_extra_thresholds`` (higher ones thin the bands, which opens the floors of small
+  craters and separates touching rims). Floor fits take precedence over contour fits of the
+  same crater; a contour fit is kept only where no floor fit explains it (broken rims).
+
 All sizes are in pixels of the probability map; image coordinates have x to the right, y down
 and pixel centres at integers.
 
@@ -71,6 +87,22 @@ class PostprocessConfig:
     merge_center_px, merge_center_frac, merge_radius_frac : float
         Duplicate test: centres within ``max(merge_center_px, merge_center_frac * r)`` px and
         mean radii within ``merge_radius_frac`` (relative to the larger).
+    hole_fit : bool
+        Also trace rims outward from enclosed floors (module docstring; not in the paper).
+        False gives the paper's contour pipeline alone.
+    hole_extra_thresholds : tuple of float
+        Further thresholds, each in (0, 1), at which floors are also found.
+    hole_rays : int
+        Rays cast per floor (>= 8).
+    hole_min_valid : float
+        Fraction of the rays that must cross a clean rim band, in (0, 1].
+    hole_max_band_px, hole_max_band_frac : float
+        Widest accepted rim band on a ray: ``max(hole_max_band_px, hole_max_band_frac * r)``
+        px, ``r`` the floor's equivalent radius.
+    hole_close_px : tuple of int
+        Further passes at ``threshold`` in which the rim map is first dilated by a disc of
+        each radius (px), so that floors behind rims broken by gaps up to about twice that
+        width are found too; the rays still read the undilated map.
     """
 
     threshold: float = 0.9
@@ -84,6 +116,17 @@ class PostprocessConfig:
     merge_center_px: float = 2.0
     merge_center_frac: float = 0.25
     merge_radius_frac: float = 0.25
+    hole_fit: bool = True
+    hole_extra_thresholds: tuple[float, ...] = (0.95,)
+    hole_rays: int = 48
+    hole_min_valid: float = 0.6
+    hole_max_band_px: float = 4.0
+    hole_max_band_frac: float = 0.6
+    hole_close_px: tuple[int, ...] = (3,)
+    arc_fit: bool = True
+    arc_min_radius_px: float = 12.0
+    arc_min_length_px: int = 12
+    arc_max_candidates: int = 64
 
     def __post_init__(self) -> None:
         if not 0.0 < self.threshold < 1.0:
@@ -106,6 +149,30 @@ class PostprocessConfig:
             raise ConfigError(f"min_points must be a whole number >= 5; got {self.min_points}")
         for name in ("max_residual_px", "merge_center_px", "merge_center_frac",
                      "merge_radius_frac"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name} must be > 0; got {getattr(self, name)}")
+        extra = tuple(float(t) for t in self.hole_extra_thresholds)
+        if not all(0.0 < t < 1.0 for t in extra):
+            raise ConfigError(f"hole_extra_thresholds must each be in (0, 1); got {extra}")
+        object.__setattr__(self, "hole_extra_thresholds", extra)  # lists from JSON
+        close = tuple(int(c) for c in self.hole_close_px)
+        if any(c != c0 or c < 1 for c, c0 in zip(close, self.hole_close_px, strict=True)):
+            raise ConfigError(f"hole_close_px must be whole numbers >= 1; got "
+                              f"{self.hole_close_px}")
+        object.__setattr__(self, "hole_close_px", close)
+        if int(self.arc_min_length_px) != self.arc_min_length_px or self.arc_min_length_px < 5:
+            raise ConfigError(f"arc_min_length_px must be a whole number >= 5; got "
+                              f"{self.arc_min_length_px}")
+        if int(self.arc_max_candidates) != self.arc_max_candidates or self.arc_max_candidates < 1:
+            raise ConfigError(f"arc_max_candidates must be a whole number >= 1; got "
+                              f"{self.arc_max_candidates}")
+        if not self.arc_min_radius_px > 0:
+            raise ConfigError(f"arc_min_radius_px must be > 0; got {self.arc_min_radius_px}")
+        if int(self.hole_rays) != self.hole_rays or self.hole_rays < 8:
+            raise ConfigError(f"hole_rays must be a whole number >= 8; got {self.hole_rays}")
+        if not 0.0 < self.hole_min_valid <= 1.0:
+            raise ConfigError(f"hole_min_valid must be in (0, 1]; got {self.hole_min_valid}")
+        for name in ("hole_max_band_px", "hole_max_band_frac"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0; got {getattr(self, name)}")
 
@@ -157,6 +224,86 @@ def fit_ellipse(points: np.ndarray) -> tuple[Ellipse, float] | None:
     return ell, residual
 
 
+def fit_ellipses_batched(points: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Direct least-squares ellipse fits of many point sets at once.
+
+    The numerically stable form of Fitzgibbon's fit by Halír & Flusser (1998), batched with
+    numpy; the same fit as :func:`fit_ellipse` (``cv2.fitEllipseDirect``) without a Python
+    call per set.
+
+    Parameters
+    ----------
+    points : numpy.ndarray, shape (K, N, 2)
+        ``(x, y)`` pixel coordinates of K point sets of at most N points.
+    mask : numpy.ndarray of bool, shape (K, N)
+        Which points of each set count (at least 5 for a fit).
+
+    Returns
+    -------
+    ellipses : numpy.ndarray, shape (K, 5)
+        ``(x, y, a, b, theta)`` with ``a >= b``, NaN rows where no real ellipse was found.
+    residual : numpy.ndarray, shape (K,)
+        Mean distance of the counted points from each ellipse, px (as in :func:`fit_ellipse`).
+    """
+    from lunanet.camera import ellipses_from_conics
+
+    pts = np.asarray(points, dtype=float)
+    w = np.asarray(mask, dtype=float)
+    k = pts.shape[0]
+    n = w.sum(axis=1)
+    out = np.full((k, 5), np.nan)
+    res = np.full(k, np.nan)
+    good = n >= 5
+    if not good.any():
+        return out, res
+    pts, w, n = pts[good], w[good], n[good]
+    # Normalise each set (centre, scale) for conditioning.
+    mean = (pts * w[..., None]).sum(axis=1) / n[:, None]
+    d = pts - mean[:, None, :]
+    scale = np.sqrt((w * (d**2).sum(axis=2)).sum(axis=1) / n)
+    scale = np.where(scale > 0, scale, 1.0)
+    x, y = d[..., 0] / scale[:, None], d[..., 1] / scale[:, None]
+    d1 = np.stack([x * x, x * y, y * y], axis=2) * np.sqrt(w)[..., None]
+    d2 = np.stack([x, y, np.ones_like(x)], axis=2) * np.sqrt(w)[..., None]
+    s1 = np.einsum("kni,knj->kij", d1, d1)
+    s2 = np.einsum("kni,knj->kij", d1, d2)
+    s3 = np.einsum("kni,knj->kij", d2, d2)
+    with np.errstate(all="ignore"):
+        det3 = np.linalg.det(s3)
+        ok = np.abs(det3) > 1e-12
+        s3[~ok] = np.eye(3)
+        t = -np.linalg.solve(s3, np.swapaxes(s2, 1, 2))          # (K, 3, 3)
+        m = s1 + s2 @ t
+        m = np.stack([m[:, 2] / 2, -m[:, 1], m[:, 0] / 2], axis=1)  # C1^-1 M
+        _, vec = np.linalg.eig(m)
+        vec = np.real(vec)                                         # (K, 3, 3), columns
+        cond = 4 * vec[:, 0, :] * vec[:, 2, :] - vec[:, 1, :] ** 2
+        pick = np.argmax(np.where(cond > 0, cond, -np.inf), axis=1)
+        ok &= (cond > 0).any(axis=1)
+        a1 = np.take_along_axis(vec, pick[:, None, None].repeat(3, axis=1), axis=2)[..., 0]
+        a2 = (t @ a1[..., None])[..., 0]
+    ca, cb, cc = a1[:, 0], a1[:, 1], a1[:, 2]
+    cd, ce, cf = a2[:, 0], a2[:, 1], a2[:, 2]
+    conic = np.stack([np.stack([ca, cb / 2, cd / 2], -1), np.stack([cb / 2, cc, ce / 2], -1),
+                      np.stack([cd / 2, ce / 2, cf], -1)], axis=1)
+    conic[~ok] = np.diag([1.0, 1.0, 1.0])  # no real ellipse: gives NaN below
+    ell = ellipses_from_conics(conic)
+    ell[:, :2] = ell[:, :2] * scale[:, None] + mean
+    ell[:, 2:4] *= scale[:, None]
+    ell[~ok] = np.nan
+    # Mean distance from the ellipse, as fit_ellipse measures it.
+    with np.errstate(all="ignore"):
+        c, s_ = np.cos(ell[:, 4]), np.sin(ell[:, 4])
+        dx, dy = pts[..., 0] - ell[:, None, 0], pts[..., 1] - ell[:, None, 1]
+        u = dx * c[:, None] + dy * s_[:, None]
+        v = -dx * s_[:, None] + dy * c[:, None]
+        q = np.sqrt((u / ell[:, None, 2]) ** 2 + (v / ell[:, None, 3]) ** 2)
+        r = (w * np.abs(q - 1.0)).sum(axis=1) / n * np.sqrt(ell[:, 2] * ell[:, 3])
+    out[good] = ell
+    res[good] = r
+    return out, res
+
+
 def merge_duplicates(
     ellipses: list[Ellipse],
     weights: list[float] | np.ndarray | None = None,
@@ -200,6 +347,271 @@ def merge_duplicates(
         a, b = max(a, b), min(a, b)
         out.append(Ellipse(float(x), float(y), float(a), float(b), float(arr[i, 4])))
     return out
+
+
+def _floors(binary: np.ndarray,
+            max_radius_px: float | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Enclosed sub-threshold regions (4-connected, not touching the frame edge).
+
+    Returns the label image (float32, for sampling), and per region its label, centroid
+    ``(K, 2)`` and half the larger side of its bounding box ``(K,)`` (its outer radius:
+    small craters inside a floor are islands in it and do not shrink this).
+    """
+    n, labels, stats, cents = cv2.connectedComponentsWithStats(1 - binary, connectivity=4)
+    h, w = binary.shape
+    x0, y0 = stats[:, cv2.CC_STAT_LEFT], stats[:, cv2.CC_STAT_TOP]
+    bw, bh = stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT]
+    keep = (x0 > 0) & (y0 > 0) & (x0 + bw < w) & (y0 + bh < h)
+    keep &= stats[:, cv2.CC_STAT_AREA] >= 2
+    r_out = 0.5 * np.maximum(bw, bh).astype(float)
+    if max_radius_px is not None:
+        keep &= r_out <= max_radius_px
+    ids = np.flatnonzero(keep)
+    return labels.astype(np.float32), ids, cents[ids].astype(float), r_out[ids]
+
+
+def _remap(img: np.ndarray, x: np.ndarray, y: np.ndarray, interpolation: int,
+           border: int, value: float = 0.0) -> np.ndarray:
+    """``cv2.remap`` of sample grids ``(R, M)`` in chunks of rows (OpenCV needs < 32767).
+
+    Bilinear sampling by ``cv2.remap`` is about 10x faster here than scipy's
+    ``map_coordinates``.
+    """
+    out = np.empty(x.shape, np.float32)
+    step = 16384
+    for i in range(0, x.shape[0], step):
+        out[i:i + step] = cv2.remap(img, x[i:i + step], y[i:i + step], interpolation,
+                                    borderMode=border, borderValue=value)
+    return out
+
+
+def _cast(prob: np.ndarray, labels: np.ndarray, ids: np.ndarray, threshold: float,
+          centre: np.ndarray, r_out: np.ndarray,
+          cfg: PostprocessConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Rim points on rays from each floor centre: ``(K, N, 2)`` points and ``(K, N)`` validity.
+
+    On a ray the rim band is the first run above ``threshold`` after the ray's last sample in
+    the floor (so rings of small craters inside the floor are passed over); its two ends are
+    interpolated linearly between samples and the midpoint kept. Rays reach ``2 r + 6`` px
+    for a floor of outer radius ``r``, sampled every 0.4 px at most.
+    """
+    k, n_rays = len(centre), int(cfg.hole_rays)
+    length = (1.5 * r_out + 6.0).astype(np.float32)
+    n_samp = int(np.clip(np.ceil(length.max() / 0.4), 16, 128))
+    ang = np.linspace(0.0, 2 * np.pi, n_rays, endpoint=False)
+    ca, sa = np.cos(ang).astype(np.float32), np.sin(ang).astype(np.float32)
+    t = np.linspace(0.0, 1.0, n_samp, dtype=np.float32)[None, :] * length[:, None]  # (K, M)
+    cx, cy = centre[:, 0].astype(np.float32), centre[:, 1].astype(np.float32)
+    x = (cx[:, None, None] + ca[None, :, None] * t[:, None, :]).reshape(k * n_rays, n_samp)
+    y = (cy[:, None, None] + sa[None, :, None] * t[:, None, :]).reshape(k * n_rays, n_samp)
+    v = _remap(prob, x, y, cv2.INTER_LINEAR, cv2.BORDER_REPLICATE).reshape(k, n_rays, n_samp)
+    lab = _remap(labels, x, y, cv2.INTER_NEAREST, cv2.BORDER_REPLICATE)
+    lab = lab.reshape(k, n_rays, n_samp)
+    in_floor = lab == ids.astype(np.float32)[:, None, None]
+    idx = np.arange(n_samp)
+    last_in = n_samp - 1 - np.argmax(in_floor[..., ::-1], axis=2)
+    entering = (v > threshold) & (idx > last_in[..., None])
+    i_in = np.argmax(entering, axis=2)                                    # first above
+    leaving = (v <= threshold) & (idx > i_in[..., None])
+    i_out = np.argmax(leaving, axis=2)                                    # first below after
+    valid = in_floor.any(axis=2) & entering.any(axis=2) & leaving.any(axis=2)
+
+    def crossing(i: np.ndarray) -> np.ndarray:
+        i = np.clip(i, 1, n_samp - 1)
+        v0 = np.take_along_axis(v, (i - 1)[..., None], 2)[..., 0]
+        v1 = np.take_along_axis(v, i[..., None], 2)[..., 0]
+        frac = np.clip((threshold - v0) / np.where(v1 != v0, v1 - v0, 1.0), 0.0, 1.0)
+        return (i - 1 + frac) * (length[:, None] / (n_samp - 1))
+
+    t_in, t_out = crossing(i_in), crossing(i_out)
+    band_max = np.maximum(cfg.hole_max_band_px, cfg.hole_max_band_frac * r_out)
+    valid &= (t_out - t_in) <= band_max[:, None]
+    rr = 0.5 * (t_in + t_out)
+    pts = np.stack([cx[:, None] + ca * rr, cy[:, None] + sa * rr], axis=2)
+    return pts.astype(float), valid
+
+
+def _floor_ellipses(prob: np.ndarray, threshold: float, cfg: PostprocessConfig,
+                    close_px: int = 0) -> tuple[list[Ellipse], list[float]]:
+    """Ellipses traced outward from the floors at one threshold, with their ray counts.
+
+    With ``close_px`` the rim map is dilated by a disc of that radius before the floors are
+    found (a gap in a broken rim no longer joins the floor to the outside); the rays still
+    read the undilated map.
+    """
+    binary = (prob > threshold).astype(np.uint8)
+    if close_px > 0:
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * close_px + 1,) * 2)
+        binary = cv2.dilate(binary, disc)
+    labels, ids, centre, r_out = _floors(binary, cfg.max_radius_px)
+    r_out = r_out + close_px
+    prob = np.ascontiguousarray(prob, dtype=np.float32)
+    found: list[Ellipse] = []
+    weights: list[float] = []
+    need = max(cfg.hole_min_valid * cfg.hole_rays, 5)
+    small = r_out <= 6.0  # cast in two size groups: small floors need short rays only
+    for _ in range(2):  # cast, fit, re-cast from the fitted centre, fit
+        pts = np.empty((len(centre), int(cfg.hole_rays), 2))
+        valid = np.zeros((len(centre), int(cfg.hole_rays)), dtype=bool)
+        for g in (small, ~small):
+            if g.any():
+                pts[g], valid[g] = _cast(prob, labels, ids[g], threshold, centre[g], r_out[g],
+                                         cfg)
+        n_valid = valid.sum(axis=1)
+        ell, residual = fit_ellipses_batched(pts, valid & (n_valid >= need)[:, None])
+        ok = np.all(np.isfinite(ell), axis=1) & (ell[:, 3] > 0)
+        ell, residual, n_valid = ell[ok], residual[ok], n_valid[ok]
+        ids, r_out, small = ids[ok], r_out[ok], small[ok]
+        if len(ell) == 0:
+            return found, weights
+        centre = ell[:, :2]
+    for row, res, nv in zip(ell, residual, n_valid, strict=True):
+        e = Ellipse.from_array(row)
+        if _passes(e, float(res), cfg):
+            found.append(e)
+            weights.append(float(nv))
+    return found, weights
+
+
+def _arc_circles(thin: np.ndarray, min_radius_px: float, min_length_px: int,
+                 max_candidates: int) -> np.ndarray:
+    """Circles ``(K, 3)`` ``(x, y, r)`` through the branches of a rim skeleton.
+
+    Junction pixels (more than two 8-neighbours) are removed so that the skeleton falls apart
+    into simple arcs; every arc of at least ``min_length_px`` pixels gets an algebraic
+    least-squares circle (Kåsa 1976), and those of radius at least ``min_radius_px`` whose
+    points lie within 1 px of their circle on average are kept, longest arcs first.
+    """
+    sk = (thin > 0).astype(np.uint8)
+    nb = cv2.filter2D(sk, -1, np.ones((3, 3), np.float32), borderType=cv2.BORDER_CONSTANT)
+    arcs = sk & (nb <= 3)  # the pixel itself plus at most two neighbours
+    n, lab = cv2.connectedComponents(arcs, connectivity=8)
+    if n <= 1:
+        return np.empty((0, 3))
+    ys, xs = np.nonzero(lab)
+    lab = lab[ys, xs]
+    count = np.bincount(lab, minlength=n).astype(float)
+    x, y = xs.astype(float), ys.astype(float)
+    # Centre the coordinates per arc for conditioning.
+    mx = np.bincount(lab, x, n) / np.maximum(count, 1)
+    my = np.bincount(lab, y, n) / np.maximum(count, 1)
+    u, v = x - mx[lab], y - my[lab]
+
+    def s(w: np.ndarray) -> np.ndarray:
+        return np.bincount(lab, w, n)
+
+    suu, svv, suv = s(u * u), s(v * v), s(u * v)
+    rhs_u, rhs_v = 0.5 * s(u * (u * u + v * v)), 0.5 * s(v * (u * u + v * v))
+    det = suu * svv - suv * suv
+    ok = (count >= min_length_px) & (np.abs(det) > 1e-9)
+    det = np.where(ok, det, 1.0)
+    uc = (svv * rhs_u - suv * rhs_v) / det
+    vc = (suu * rhs_v - suv * rhs_u) / det
+    r = np.sqrt(uc**2 + vc**2 + (suu + svv) / np.maximum(count, 1))
+    dist = np.abs(np.hypot(u - uc[lab], v - vc[lab]) - r[lab])
+    mean_dist = s(dist) / np.maximum(count, 1)
+    ok &= (r >= min_radius_px) & (mean_dist <= 1.0)
+    ok[0] = False
+    idx = np.flatnonzero(ok)
+    idx = idx[np.argsort(-count[idx], kind="stable")][:max_candidates]
+    return np.stack([mx[idx] + uc[idx], my[idx] + vc[idx], r[idx]], axis=1)
+
+
+def _ring_points(prob: np.ndarray, threshold: float, circles: np.ndarray,
+                 cfg: PostprocessConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Rim points near given circles: ``(K, N, 2)`` points and ``(K, N)`` validity.
+
+    On each ray from a circle's centre, within ``r +- (3 + 0.25 r)`` px, the run above
+    ``threshold`` nearest to ``r`` is the rim band (a run cut by the window is refused); its
+    ends are interpolated linearly and its midpoint kept, as in :func:`_cast`.
+    """
+    k, n_rays = len(circles), int(cfg.hole_rays)
+    half = (3.0 + 0.25 * circles[:, 2]).astype(np.float32)
+    t0 = np.maximum(circles[:, 2].astype(np.float32) - half, 0.0)
+    length = (circles[:, 2].astype(np.float32) + half) - t0
+    n_samp = int(np.clip(np.ceil(length.max() / 0.4), 16, 96))
+    ang = np.linspace(0.0, 2 * np.pi, n_rays, endpoint=False)
+    ca, sa = np.cos(ang).astype(np.float32), np.sin(ang).astype(np.float32)
+    frac = np.linspace(0.0, 1.0, n_samp, dtype=np.float32)
+    t = t0[:, None] + frac[None, :] * length[:, None]                          # (K, M)
+    cx, cy = circles[:, 0].astype(np.float32), circles[:, 1].astype(np.float32)
+    x = (cx[:, None, None] + ca[None, :, None] * t[:, None, :]).reshape(k * n_rays, n_samp)
+    y = (cy[:, None, None] + sa[None, :, None] * t[:, None, :]).reshape(k * n_rays, n_samp)
+    v = _remap(prob, x, y, cv2.INTER_LINEAR, cv2.BORDER_CONSTANT).reshape(k, n_rays, n_samp)
+    above = v > threshold
+    idx = np.arange(n_samp)
+    gap = np.where(above, np.abs(t - circles[:, 2, None])[:, None, :], np.inf)
+    i_c = np.argmin(gap, axis=2)
+    valid = np.isfinite(np.min(gap, axis=2))
+    below_before = ~above & (idx < i_c[..., None])
+    i_in = np.where(below_before.any(axis=2),
+                    n_samp - np.argmax(below_before[..., ::-1], axis=2), 0)  # first of the run
+    below_after = ~above & (idx > i_c[..., None])
+    i_out = np.argmax(below_after, axis=2)
+    valid &= (i_in > 0) & below_after.any(axis=2)
+
+    def crossing(i: np.ndarray) -> np.ndarray:
+        i = np.clip(i, 1, n_samp - 1)
+        v0 = np.take_along_axis(v, (i - 1)[..., None], 2)[..., 0]
+        v1 = np.take_along_axis(v, i[..., None], 2)[..., 0]
+        f = np.clip((threshold - v0) / np.where(v1 != v0, v1 - v0, 1.0), 0.0, 1.0)
+        return t0[:, None] + (i - 1 + f) * (length[:, None] / (n_samp - 1))
+
+    t_in, t_out = crossing(i_in), crossing(i_out)
+    band_max = np.maximum(cfg.hole_max_band_px, cfg.hole_max_band_frac * circles[:, 2])
+    valid &= (t_out - t_in) <= band_max[:, None]
+    rr = 0.5 * (t_in + t_out)
+    pts = np.stack([cx[:, None] + ca * rr, cy[:, None] + sa * rr], axis=2)
+    return pts.astype(float), valid
+
+
+def _arc_ellipses(prob: np.ndarray, thin: np.ndarray,
+                  cfg: PostprocessConfig) -> tuple[list[Ellipse], list[float]]:
+    """Large craters with broken rims: circles through skeleton arcs, refined on the map."""
+    circles = _arc_circles(thin, cfg.arc_min_radius_px, cfg.arc_min_length_px,
+                           cfg.arc_max_candidates)
+    found: list[Ellipse] = []
+    weights: list[float] = []
+    if len(circles) == 0:
+        return found, weights
+    prob = np.ascontiguousarray(prob, dtype=np.float32)
+    need = max(cfg.hole_min_valid * cfg.hole_rays, 5)
+    for _ in range(2):  # refine around the circle, then around the fitted ellipse
+        pts, valid = _ring_points(prob, cfg.threshold, circles, cfg)
+        n_valid = valid.sum(axis=1)
+        ell, residual = fit_ellipses_batched(pts, valid & (n_valid >= need)[:, None])
+        ok = np.all(np.isfinite(ell), axis=1) & (ell[:, 3] > 0)
+        ell, residual, n_valid = ell[ok], residual[ok], n_valid[ok]
+        if len(ell) == 0:
+            return found, weights
+        circles = np.column_stack([ell[:, :2], np.sqrt(ell[:, 2] * ell[:, 3])])
+    for row, res, nv in zip(ell, residual, n_valid, strict=True):
+        e = Ellipse.from_array(row)
+        if _passes(e, float(res), cfg):
+            found.append(e)
+            weights.append(float(nv))
+    return found, weights
+
+
+def _passes(ell: Ellipse, residual: float, cfg: PostprocessConfig) -> bool:
+    """The residual, eccentricity and size tests every candidate ellipse must pass."""
+    if residual > cfg.max_residual_px or (ell.a - ell.b) / ell.a > cfg.max_axis_difference:
+        return False
+    r = ell.radius
+    return r >= cfg.min_radius_px and (cfg.max_radius_px is None or r <= cfg.max_radius_px)
+
+
+def _explained(cand: list[Ellipse], by: list[Ellipse], cfg: PostprocessConfig) -> np.ndarray:
+    """Which of ``cand`` duplicate (the merge test) any ellipse of ``by``."""
+    if not cand or not by:
+        return np.zeros(len(cand), dtype=bool)
+    a = np.array([[e.x, e.y, e.radius] for e in cand])
+    b = np.array([[e.x, e.y, e.radius] for e in by])
+    rmax = np.maximum(a[:, None, 2], b[None, :, 2])
+    dist = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
+    dup = dist <= np.maximum(cfg.merge_center_px, cfg.merge_center_frac * rmax)
+    dup &= np.abs(a[:, None, 2] - b[None, :, 2]) <= cfg.merge_radius_frac * rmax
+    return dup.any(axis=1)
 
 
 def _thin(binary: np.ndarray, cfg: PostprocessConfig) -> np.ndarray:
@@ -249,18 +661,29 @@ def probability_to_ellipses(
         if len(cnt) < cfg.min_points:
             continue
         fit = fit_ellipse(cnt.reshape(-1, 2))
-        if fit is None:
+        if fit is None or not _passes(*fit, cfg):
             continue
-        ell, residual = fit
-        if residual > cfg.max_residual_px:
-            continue
-        if (ell.a - ell.b) / ell.a > cfg.max_axis_difference:
-            continue
-        r = ell.radius
-        if r < cfg.min_radius_px or (cfg.max_radius_px is not None and r > cfg.max_radius_px):
-            continue
-        found.append(ell)
+        found.append(fit[0])
         weights.append(float(len(cnt)))
+    if cfg.hole_fit:
+        floor_found: list[Ellipse] = []
+        floor_weights: list[float] = []
+        if cfg.arc_fit:
+            f, w = _arc_ellipses(p, thin, cfg)
+            floor_found += f
+            floor_weights += w
+        passes = [(thr, 0) for thr in (cfg.threshold, *cfg.hole_extra_thresholds)]
+        passes += [(cfg.threshold, int(c)) for c in cfg.hole_close_px]
+        for thr, close in passes:
+            f, w = _floor_ellipses(p, thr, cfg, close)
+            floor_found += f
+            floor_weights += w
+        keep = ~_explained(found, floor_found, cfg)
+        # Floor fits outweigh any contour (ray counts are offset past the longest contour).
+        offset = max(weights, default=0.0) + 1.0
+        found = floor_found + [e for e, k in zip(found, keep, strict=True) if k]
+        weights = [w + offset for w in floor_weights] + [
+            w for w, k in zip(weights, keep, strict=True) if k]
     return merge_duplicates(
         found,
         weights,

@@ -579,6 +579,10 @@ class TrainConfig:
         Seed of the weights, the split, the crops and dropout.
     synthetic : bool
         Train on :func:`make_synthetic_dataset` frames instead of rendered ones (smoke runs).
+    init_from : str or None
+        Fine-tuning: start from the weights of this checkpoint (``best.pt`` or
+        ``checkpoint.pt`` of an earlier run with the same network), with a fresh optimiser and
+        learning-rate schedule; None starts from random weights (seeded).
     """
 
     out_dir: str = ".train/run"
@@ -601,6 +605,7 @@ class TrainConfig:
     threads: int = 2
     seed: int = 0
     synthetic: bool = False
+    init_from: str | None = None
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "crop_px", "val_every", "val_frames", "threads"):
@@ -754,6 +759,14 @@ def train(
         opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
         rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 2]))
         step, elapsed, best_f1 = 0, 0.0, -1.0
+        if cfg.init_from is not None and not resume:
+            init = _load_checkpoint(Path(cfg.init_from))
+            if init.get("unet_config") != model.config.to_dict():
+                raise ConfigError(
+                    f"--init-from {cfg.init_from}: its network {init.get('unet_config')} is not "
+                    f"the one configured here {model.config.to_dict()}"
+                )
+            model.load_state_dict(init["model"])
         if resume:
             if not ck_path.is_file():
                 raise DataNotFoundError(f"nothing to resume: no checkpoint at {ck_path}")
@@ -902,6 +915,46 @@ def _validate(model: UNet, ds: RimDataset, val_idx: np.ndarray, cfg: TrainConfig
 # --------------------------------------------------------------------------------------------
 # Export to the shipped weights file
 # --------------------------------------------------------------------------------------------
+
+
+def recalibrate(checkpoint: str | os.PathLike, *, n_frames: int | None = None,
+                progress: bool = True) -> dict[str, Any]:
+    """Redo the threshold calibration of a checkpoint with the current post-processing.
+
+    The validation frames are those of the checkpoint's own run (its data-set cache and split,
+    read from the run folder); all of them by default, or the first ``n_frames``. Writes
+    ``calibration.json`` beside the checkpoint (what :func:`export_weights` reads), with the
+    post-processing settings it was made with, and returns it. Use it when the
+    post-processing changes after training.
+    """
+    ck_path = Path(checkpoint)
+    if not ck_path.is_file():
+        raise DataNotFoundError(f"no checkpoint at {ck_path}")
+    ck = _load_checkpoint(ck_path)
+    cfg = TrainConfig.from_dict(ck["train_config"])
+    cache = ck_path.parent / "dataset.npz"
+    if not cache.is_file():
+        raise DataNotFoundError(
+            f"no data-set cache {cache} beside the checkpoint: recalibration needs the run's "
+            "validation frames"
+        )
+    ds = build_dataset(cfg.dataset, cache=cache, progress=progress)
+    _, val_idx = _split(len(ds), cfg)
+    if n_frames is not None:
+        if int(n_frames) != n_frames or n_frames < 1:
+            raise ConfigError(f"n_frames must be a whole number >= 1; got {n_frames}")
+        val_idx = val_idx[: int(n_frames)]
+    model = UNet(UNetConfig(**ck["unet_config"]))
+    model.load_state_dict(ck["model"])
+    post = PostprocessConfig()
+    calibration = calibrate_threshold(model, ds, val_idx, post=post)
+    calibration.update({"checkpoint": str(ck_path), "step": int(ck["step"]),
+                        "postprocess": {k: v for k, v in post.to_dict().items()
+                                        if k != "threshold"}})
+    (ck_path.parent / "calibration.json").write_text(
+        json.dumps(_json_clean(calibration), indent=2) + "\n"
+    )
+    return calibration
 
 
 def sha256_file(path: str | os.PathLike) -> str:
