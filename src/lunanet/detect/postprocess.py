@@ -91,7 +91,8 @@ class PostprocessConfig:
         Also trace rims outward from enclosed floors (module docstring; not in the paper).
         False gives the paper's contour pipeline alone.
     hole_extra_thresholds : tuple of float
-        Further thresholds, each in (0, 1), at which floors are also found.
+        Further thresholds, each in (0, 1), at which floors are also found (one equal to
+        ``threshold`` adds nothing).
     hole_rays : int
         Rays cast per floor (>= 8).
     hole_min_valid : float
@@ -117,7 +118,7 @@ class PostprocessConfig:
     merge_center_frac: float = 0.25
     merge_radius_frac: float = 0.25
     hole_fit: bool = True
-    hole_extra_thresholds: tuple[float, ...] = (0.95,)
+    hole_extra_thresholds: tuple[float, ...] = (0.9,)
     hole_rays: int = 48
     hole_min_valid: float = 0.6
     hole_max_band_px: float = 4.0
@@ -672,7 +673,8 @@ def probability_to_ellipses(
             f, w = _arc_ellipses(p, thin, cfg)
             floor_found += f
             floor_weights += w
-        passes = [(thr, 0) for thr in (cfg.threshold, *cfg.hole_extra_thresholds)]
+        extra = [t for t in dict.fromkeys(cfg.hole_extra_thresholds) if t != cfg.threshold]
+        passes = [(thr, 0) for thr in (cfg.threshold, *extra)]
         passes += [(cfg.threshold, int(c)) for c in cfg.hole_close_px]
         for thr, close in passes:
             f, w = _floor_ellipses(p, thr, cfg, close)
