@@ -433,12 +433,14 @@ def _cast(prob: np.ndarray, labels: np.ndarray, ids: np.ndarray, threshold: floa
 
 
 def _floor_ellipses(prob: np.ndarray, threshold: float, cfg: PostprocessConfig,
-                    close_px: int = 0) -> tuple[list[Ellipse], list[float]]:
+                    close_px: int = 0,
+                    known: list[Ellipse] = ()) -> tuple[list[Ellipse], list[float]]:
     """Ellipses traced outward from the floors at one threshold, with their ray counts.
 
     With ``close_px`` the rim map is dilated by a disc of that radius before the floors are
     found (a gap in a broken rim no longer joins the floor to the outside); the rays still
-    read the undilated map.
+    read the undilated map. Floors already explained by a ``known`` ellipse (centroid within
+    a quarter of its radius, and inside it) are not traced again: a later pass only adds.
     """
     binary = (prob > threshold).astype(np.uint8)
     if close_px > 0:
@@ -446,6 +448,11 @@ def _floor_ellipses(prob: np.ndarray, threshold: float, cfg: PostprocessConfig,
         binary = cv2.dilate(binary, disc)
     labels, ids, centre, r_out = _floors(binary, cfg.max_radius_px)
     r_out = r_out + close_px
+    if len(known) and len(centre):
+        k = np.array([[e.x, e.y, e.radius] for e in known])
+        d = np.hypot(centre[:, None, 0] - k[None, :, 0], centre[:, None, 1] - k[None, :, 1])
+        seen = ((d <= 0.25 * k[None, :, 2]) & (r_out[:, None] <= k[None, :, 2])).any(axis=1)
+        ids, centre, r_out = ids[~seen], centre[~seen], r_out[~seen]
     prob = np.ascontiguousarray(prob, dtype=np.float32)
     found: list[Ellipse] = []
     weights: list[float] = []
@@ -669,15 +676,15 @@ def probability_to_ellipses(
     if cfg.hole_fit:
         floor_found: list[Ellipse] = []
         floor_weights: list[float] = []
-        if cfg.arc_fit:
-            f, w = _arc_ellipses(p, thin, cfg)
-            floor_found += f
-            floor_weights += w
         extra = [t for t in dict.fromkeys(cfg.hole_extra_thresholds) if t != cfg.threshold]
         passes = [(thr, 0) for thr in (cfg.threshold, *extra)]
         passes += [(cfg.threshold, int(c)) for c in cfg.hole_close_px]
         for thr, close in passes:
-            f, w = _floor_ellipses(p, thr, cfg, close)
+            f, w = _floor_ellipses(p, thr, cfg, close, floor_found)
+            floor_found += f
+            floor_weights += w
+        if cfg.arc_fit:  # after the floors: where both trace a rim, the floor fit is finer
+            f, w = _arc_ellipses(p, thin, cfg)
             floor_found += f
             floor_weights += w
         keep = ~_explained(found, floor_found, cfg)
