@@ -4,7 +4,8 @@ The steps follow LunaNet (Downes, Steiner & How 2020): threshold the network out
 0.9), thin the rims, find contours, drop detections that are too small (paper: 3 px), fit an
 ellipse to each contour, and keep only near-circular ellipses (paper: major and minor axes
 differ by at most 15%). Two steps are added and documented here because the paper's text leaves
-them implicit:
+them implicit, and two candidate sources are added because the paper's contours miss craters
+that the network has drawn (measured in ``benchmarks/bench_postprocess.py``):
 
 * **Thinning** is a morphological skeleton by default (``thinning="skeleton"``), so a closed
   rim becomes a one-pixel ring on its centre line; ``"erode"`` (the paper's word) erodes the
@@ -17,7 +18,6 @@ them implicit:
 * **Bad fits are dropped.** A contour that is not an ellipse (two touching rims traced as one,
   a ridge, a spur) still fits *some* ellipse; fits whose mean distance from the contour
   points exceeds ``max_residual_px`` are rejected.
-
 * **Rims are also traced outward from crater floors** (``hole_fit``, on by default). The
   contour step fails where the network's rim bands are a few pixels thick: a small crater's
   skeleton is a jagged polygon whose fit is too eccentric, and touching rims (or a spur to a
@@ -31,8 +31,17 @@ them implicit:
   midpoints, re-cast once from the fitted centre, and passes the same residual, size and
   eccentricity tests as a contour fit. The floors are also found at the thresholds in
   ``hole_extra_thresholds`` (higher ones thin the bands, which opens the floors of small
-  craters and separates touching rims). Floor fits take precedence over contour fits of the
-  same crater; a contour fit is kept only where no floor fit explains it (broken rims).
+  craters and separates touching rims) and, with ``hole_close_px``, after dilating the rim
+  map (floors behind gaps in broken rims). A later pass skips floors an earlier one has
+  already explained. Rays start from the last sample inside the floor, so the rings of small
+  craters lying on a big crater's floor do not stop them.
+* **Big broken rims are found from skeleton arcs** (``arc_fit``). Junctions are cut out of
+  the skeleton; each remaining arc of at least ``arc_min_length_px`` pixels gets a circle
+  fit, and circles of radius at least ``arc_min_radius_px`` are refined by rays that take
+  the band nearest the circle, then fitted and tested as above.
+* Floor and arc fits take precedence over contour fits of the same crater in the merge; a
+  contour fit is kept only where neither explains it. ``hole_fit=False`` gives the paper's
+  pipeline alone.
 
 All sizes are in pixels of the probability map; image coordinates have x to the right, y down
 and pixel centres at integers.
@@ -45,11 +54,15 @@ Fitzgibbon, A., Pilu, M. & Fisher, R., "Direct least square fitting of ellipses"
 21(5), 1999 (the fit behind ``cv2.fitEllipseDirect``).
 Zhang, T. Y. & Suen, C. Y., "A fast parallel algorithm for thinning digital patterns",
 CACM 27(3), 1984 (the skeleton of ``skimage.morphology.skeletonize``).
+Halíř, R. & Flusser, J., "Numerically stable direct least squares fitting of ellipses",
+WSCG 1998 (the batched fit of :func:`fit_ellipses_batched`).
+Kåsa, I., "A circle fitting procedure and its error analysis", IEEE Trans. Instrum. Meas.
+25(1), 1976 (the algebraic circle fit of the arcs).
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import cv2
 import numpy as np
@@ -684,7 +697,9 @@ def probability_to_ellipses(
             floor_found += f
             floor_weights += w
         if cfg.arc_fit:  # after the floors: where both trace a rim, the floor fit is finer
-            f, w = _arc_ellipses(p, thin, cfg)
+            skel = thin if cfg.thinning == "skeleton" else _thin(
+                binary, replace(cfg, thinning="skeleton"))
+            f, w = _arc_ellipses(p, skel, cfg)
             floor_found += f
             floor_weights += w
         keep = ~_explained(found, floor_found, cfg)
