@@ -28,8 +28,8 @@ that the network has drawn (measured in ``benchmarks/bench_postprocess.py``):
   interpolation, and its midpoint is a rim point. Rays whose band is wider than
   ``max(hole_max_band_px, hole_max_band_frac * r)`` (they ran along a touching rim) are
   dropped; with at least ``hole_min_valid`` of the rays kept, an ellipse is fitted to the
-  midpoints, re-cast once from the fitted centre, and passes the same residual, size and
-  eccentricity tests as a contour fit. The floors are also found at the thresholds in
+  midpoints and must pass the same residual, size and eccentricity tests as a contour fit.
+  The floors are also found at the thresholds in
   ``hole_extra_thresholds`` (higher ones thin the bands, which opens the floors of small
   craters and separates touching rims) and, with ``hole_close_px``, after dilating the rim
   map (floors behind gaps in broken rims). A later pass skips floors an earlier one has
@@ -277,11 +277,9 @@ def fit_ellipses_batched(points: np.ndarray, mask: np.ndarray) -> tuple[np.ndarr
     scale = np.sqrt((w * (d**2).sum(axis=2)).sum(axis=1) / n)
     scale = np.where(scale > 0, scale, 1.0)
     x, y = d[..., 0] / scale[:, None], d[..., 1] / scale[:, None]
-    d1 = np.stack([x * x, x * y, y * y], axis=2) * np.sqrt(w)[..., None]
-    d2 = np.stack([x, y, np.ones_like(x)], axis=2) * np.sqrt(w)[..., None]
-    s1 = np.einsum("kni,knj->kij", d1, d1)
-    s2 = np.einsum("kni,knj->kij", d1, d2)
-    s3 = np.einsum("kni,knj->kij", d2, d2)
+    dm = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=2) * np.sqrt(w)[..., None]
+    scatter = np.matmul(np.swapaxes(dm, 1, 2), dm)  # (K, 6, 6); one batched product
+    s1, s2, s3 = scatter[:, :3, :3], scatter[:, :3, 3:], scatter[:, 3:, 3:].copy()
     with np.errstate(all="ignore"):
         det3 = np.linalg.det(s3)
         ok = np.abs(det3) > 1e-12
@@ -470,22 +468,18 @@ def _floor_ellipses(prob: np.ndarray, threshold: float, cfg: PostprocessConfig,
     found: list[Ellipse] = []
     weights: list[float] = []
     need = max(cfg.hole_min_valid * cfg.hole_rays, 5)
-    small = r_out <= 6.0  # cast in two size groups: small floors need short rays only
-    for _ in range(2):  # cast, fit, re-cast from the fitted centre, fit
-        pts = np.empty((len(centre), int(cfg.hole_rays), 2))
-        valid = np.zeros((len(centre), int(cfg.hole_rays)), dtype=bool)
-        for g in (small, ~small):
-            if g.any():
-                pts[g], valid[g] = _cast(prob, labels, ids[g], threshold, centre[g], r_out[g],
-                                         cfg)
-        n_valid = valid.sum(axis=1)
-        ell, residual = fit_ellipses_batched(pts, valid & (n_valid >= need)[:, None])
-        ok = np.all(np.isfinite(ell), axis=1) & (ell[:, 3] > 0)
-        ell, residual, n_valid = ell[ok], residual[ok], n_valid[ok]
-        ids, r_out, small = ids[ok], r_out[ok], small[ok]
-        if len(ell) == 0:
-            return found, weights
-        centre = ell[:, :2]
+    # One cast from the floor centroid (a re-cast from the fitted centre was measured to add
+    # nothing), in two size groups: small floors need short rays only.
+    small = r_out <= 6.0
+    pts = np.empty((len(centre), int(cfg.hole_rays), 2))
+    valid = np.zeros((len(centre), int(cfg.hole_rays)), dtype=bool)
+    for g in (small, ~small):
+        if g.any():
+            pts[g], valid[g] = _cast(prob, labels, ids[g], threshold, centre[g], r_out[g], cfg)
+    n_valid = valid.sum(axis=1)
+    ell, residual = fit_ellipses_batched(pts, valid & (n_valid >= need)[:, None])
+    ok = np.all(np.isfinite(ell), axis=1) & (ell[:, 3] > 0)
+    ell, residual, n_valid = ell[ok], residual[ok], n_valid[ok]
     for row, res, nv in zip(ell, residual, n_valid, strict=True):
         e = Ellipse.from_array(row)
         if _passes(e, float(res), cfg):
