@@ -157,3 +157,37 @@ def test_export_makes_a_loadable_checked_weights_file(tmp_path: Path) -> None:
 def test_bad_training_config(kw: dict, tmp_path: Path) -> None:
     with pytest.raises(ConfigError):
         _cfg(tmp_path, **kw)
+
+
+def test_fine_tuning_starts_from_the_given_weights(tmp_path: Path) -> None:
+    first = train(_cfg(tmp_path / "a", steps=3), progress=False)
+    start = torch.load(first.best_checkpoint, weights_only=True)["model"]
+    # One step at a tiny learning rate: the weights stay next to the initial ones.
+    tuned = train(_cfg(tmp_path / "b", steps=1, lr=1e-9, lr_min=0.0, warmup_steps=1,
+                       init_from=first.best_checkpoint), progress=False)
+    after = torch.load(tuned.checkpoint, weights_only=True)["model"]
+    learned = [k for k in start if "running" not in k and "num_batches" not in k]  # not BN stats
+    assert all(torch.allclose(start[k], after[k], atol=1e-5) for k in learned)
+    fresh = torch.load(train(_cfg(tmp_path / "c", steps=1, lr=1e-9, lr_min=0.0,
+                                  warmup_steps=1, seed=3), progress=False).checkpoint,
+                       weights_only=True)["model"]
+    assert not all(torch.allclose(start[k], fresh[k], atol=1e-5) for k in learned)
+    with pytest.raises(ConfigError, match="init-from"):
+        train(_cfg(tmp_path / "d", width=8, init_from=first.best_checkpoint), progress=False)
+
+
+def test_recalibration_redoes_the_threshold_table_with_the_current_post_processing(
+        tmp_path: Path) -> None:
+    from lunanet.detect.train import recalibrate
+
+    r = train(_cfg(tmp_path, steps=3), progress=False)
+    calib_path = Path(r.out_dir, "calibration.json")
+    calib_path.unlink()
+    out = recalibrate(r.best_checkpoint, progress=False)
+    saved = json.loads(calib_path.read_text())
+    assert saved["best_threshold"] == out["best_threshold"]
+    assert saved["n_frames"] == 5  # every validation frame of the 24 (val_fraction 0.2)
+    assert saved["postprocess"]["hole_fit"] is True and len(saved["table"]) >= 5
+    assert recalibrate(r.best_checkpoint, n_frames=2, progress=False)["n_frames"] == 2
+    with pytest.raises(DataNotFoundError):
+        recalibrate(tmp_path / "missing.pt", progress=False)

@@ -41,7 +41,7 @@ import os
 import tempfile
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -701,6 +701,15 @@ def _append_log(path: Path, row: dict[str, Any]) -> None:
         fh.write(json.dumps({k: clean(v) for k, v in row.items()}) + "\n")
 
 
+def _run_dataset(cfg: TrainConfig, *, progress: bool) -> RimDataset:
+    """The frames a run trains on: synthetic, or rendered (cached in the run folder)."""
+    if cfg.synthetic:
+        return make_synthetic_dataset(cfg.dataset.n_frames, cfg.dataset.seed, size=cfg.crop_px,
+                                      max_craters=6)
+    return build_dataset(cfg.dataset, cache=Path(cfg.out_dir) / "dataset.npz",
+                         progress=progress)
+
+
 def train(
     config: TrainConfig,
     *,
@@ -740,13 +749,7 @@ def train(
     prev_threads = torch.get_num_threads()
     torch.set_num_threads(cfg.threads)
     try:
-        if dataset is not None:
-            ds = dataset
-        elif cfg.synthetic:
-            ds = make_synthetic_dataset(cfg.dataset.n_frames, cfg.dataset.seed, size=cfg.crop_px,
-                                        max_craters=6)
-        else:
-            ds = build_dataset(cfg.dataset, cache=out / "dataset.npz", progress=progress)
+        ds = dataset if dataset is not None else _run_dataset(cfg, progress=progress)
         if ds.images.shape[1] < cfg.crop_px or ds.images.shape[2] < cfg.crop_px:
             raise ConfigError(
                 f"crop_px {cfg.crop_px} exceeds the frames ({ds.images.shape[1:]}) of the data set"
@@ -921,8 +924,9 @@ def recalibrate(checkpoint: str | os.PathLike, *, n_frames: int | None = None,
                 progress: bool = True) -> dict[str, Any]:
     """Redo the threshold calibration of a checkpoint with the current post-processing.
 
-    The validation frames are those of the checkpoint's own run (its data-set cache and split,
-    read from the run folder); all of them by default, or the first ``n_frames``. Writes
+    The validation frames are those of the checkpoint's own run (its data-set cache in the
+    checkpoint's folder, rendered again if it is missing, and its split); all of them by
+    default, or the first ``n_frames``. Writes
     ``calibration.json`` beside the checkpoint (what :func:`export_weights` reads), with the
     post-processing settings it was made with, and returns it. Use it when the
     post-processing changes after training.
@@ -931,14 +935,9 @@ def recalibrate(checkpoint: str | os.PathLike, *, n_frames: int | None = None,
     if not ck_path.is_file():
         raise DataNotFoundError(f"no checkpoint at {ck_path}")
     ck = _load_checkpoint(ck_path)
-    cfg = TrainConfig.from_dict(ck["train_config"])
-    cache = ck_path.parent / "dataset.npz"
-    if not cache.is_file():
-        raise DataNotFoundError(
-            f"no data-set cache {cache} beside the checkpoint: recalibration needs the run's "
-            "validation frames"
-        )
-    ds = build_dataset(cfg.dataset, cache=cache, progress=progress)
+    # The run's own frames, from the cache beside the checkpoint (rendered again if missing).
+    cfg = replace(TrainConfig.from_dict(ck["train_config"]), out_dir=str(ck_path.parent))
+    ds = _run_dataset(cfg, progress=progress)
     _, val_idx = _split(len(ds), cfg)
     if n_frames is not None:
         if int(n_frames) != n_frames or n_frames < 1:
