@@ -189,8 +189,11 @@ def train_cmd(
     if calibrate is not None:
         payload = tr.recalibrate(calibrate, n_frames=calibrate_frames, progress=not quiet)
         write_json(json_path, payload)
-        rows = [(f"threshold {r['threshold']}", f"P {r['precision']:.3f} R {r['recall']:.3f} "
-                 f"F1 {r['f1']:.3f}") for r in payload["table"]]
+        def f3(v: float | None) -> str:
+            return "-" if v is None else f"{v:.3f}"
+
+        rows = [(f"threshold {r['threshold']}", f"P {f3(r['precision'])} R {f3(r['recall'])} "
+                 f"F1 {f3(r['f1'])}") for r in payload["table"]]
         print_table([*rows, ("best threshold", payload["best_threshold"]),
                      ("frames", payload["n_frames"])], quiet)
         return

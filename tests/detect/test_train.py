@@ -191,3 +191,26 @@ def test_recalibration_redoes_the_threshold_table_with_the_current_post_processi
     assert recalibrate(r.best_checkpoint, n_frames=2, progress=False)["n_frames"] == 2
     with pytest.raises(DataNotFoundError):
         recalibrate(tmp_path / "missing.pt", progress=False)
+
+
+def test_train_calibrate_export_from_the_command_line(tmp_path: Path) -> None:
+    from lunanet.cli import main
+
+    run = tmp_path / "run"
+    assert main(["train", "--out", str(run), "--synthetic", "--frames", "20", "--steps", "2",
+                 "--width", "4", "--val-every", "2", "--threads", "1", "--quiet"]) == 0
+    js = tmp_path / "cal.json"
+    assert main(["train", "--calibrate", str(run / "best.pt"), "--calibrate-frames", "2",
+                 "--json", str(js), "--quiet"]) == 0
+    assert json.loads(js.read_text())["n_frames"] == 2
+    assert main(["train", "--out", str(tmp_path / "ft"), "--synthetic", "--frames", "20",
+                 "--steps", "1", "--width", "4", "--val-every", "1", "--threads", "1",
+                 "--init-from", str(run / "best.pt"), "--warmup-steps", "1",
+                 "--pos-weight", "1.5", "--quiet"]) == 0
+    saved = json.loads((tmp_path / "ft" / "config.json").read_text())
+    assert saved["init_from"] == str(run / "best.pt") and saved["pos_weight"] == 1.5
+    weights = tmp_path / "w.pt"
+    assert main(["train", "--export", str(run / "best.pt"), "--weights-out", str(weights),
+                 "--quiet"]) == 0
+    assert LunaNetDetector(weights).threshold == json.loads(js.read_text())["best_threshold"]
+    assert main(["train", "--calibrate", str(tmp_path / "none.pt"), "--quiet"]) == 2

@@ -950,9 +950,8 @@ def recalibrate(checkpoint: str | os.PathLike, *, n_frames: int | None = None,
     calibration.update({"checkpoint": str(ck_path), "step": int(ck["step"]),
                         "postprocess": {k: v for k, v in post.to_dict().items()
                                         if k != "threshold"}})
-    (ck_path.parent / "calibration.json").write_text(
-        json.dumps(_json_clean(calibration), indent=2) + "\n"
-    )
+    calibration = _json_clean(calibration)  # undefined ratios (no detections) become None
+    (ck_path.parent / "calibration.json").write_text(json.dumps(calibration, indent=2) + "\n")
     return calibration
 
 
