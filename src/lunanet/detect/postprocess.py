@@ -397,6 +397,33 @@ def _remap(img: np.ndarray, x: np.ndarray, y: np.ndarray, interpolation: int,
     return out
 
 
+def _band_midpoints(v: np.ndarray, i_in: np.ndarray, i_out: np.ndarray, valid: np.ndarray,
+                    threshold: float, t0: np.ndarray, length: np.ndarray, band_max: np.ndarray,
+                    centre: np.ndarray, ca: np.ndarray,
+                    sa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Midpoints of rim bands on rays, from their first and one-past-last sample indices.
+
+    ``v`` ``(K, N, M)`` holds samples at ``t0 + j * length / (M - 1)`` along ray n of set k;
+    each band end is placed where ``v`` crosses ``threshold``, linearly between samples. Bands
+    wider than ``band_max`` (per set) are invalid. Returns points ``(K, N, 2)`` and validity.
+    """
+    n_samp = v.shape[2]
+    step = (length / (n_samp - 1))[:, None]
+
+    def crossing(i: np.ndarray) -> np.ndarray:
+        i = np.clip(i, 1, n_samp - 1)
+        v0 = np.take_along_axis(v, (i - 1)[..., None], 2)[..., 0]
+        v1 = np.take_along_axis(v, i[..., None], 2)[..., 0]
+        frac = np.clip((threshold - v0) / np.where(v1 != v0, v1 - v0, 1.0), 0.0, 1.0)
+        return t0[:, None] + (i - 1 + frac) * step
+
+    t_in, t_out = crossing(i_in), crossing(i_out)
+    valid = valid & ((t_out - t_in) <= band_max[:, None])
+    rr = 0.5 * (t_in + t_out)
+    pts = np.stack([centre[:, 0, None] + ca * rr, centre[:, 1, None] + sa * rr], axis=2)
+    return pts.astype(float), valid
+
+
 def _cast(prob: np.ndarray, labels: np.ndarray, ids: np.ndarray, threshold: float,
           centre: np.ndarray, r_out: np.ndarray,
           cfg: PostprocessConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -428,19 +455,9 @@ def _cast(prob: np.ndarray, labels: np.ndarray, ids: np.ndarray, threshold: floa
     i_out = np.argmax(leaving, axis=2)                                    # first below after
     valid = in_floor.any(axis=2) & entering.any(axis=2) & leaving.any(axis=2)
 
-    def crossing(i: np.ndarray) -> np.ndarray:
-        i = np.clip(i, 1, n_samp - 1)
-        v0 = np.take_along_axis(v, (i - 1)[..., None], 2)[..., 0]
-        v1 = np.take_along_axis(v, i[..., None], 2)[..., 0]
-        frac = np.clip((threshold - v0) / np.where(v1 != v0, v1 - v0, 1.0), 0.0, 1.0)
-        return (i - 1 + frac) * (length[:, None] / (n_samp - 1))
-
-    t_in, t_out = crossing(i_in), crossing(i_out)
     band_max = np.maximum(cfg.hole_max_band_px, cfg.hole_max_band_frac * r_out)
-    valid &= (t_out - t_in) <= band_max[:, None]
-    rr = 0.5 * (t_in + t_out)
-    pts = np.stack([cx[:, None] + ca * rr, cy[:, None] + sa * rr], axis=2)
-    return pts.astype(float), valid
+    return _band_midpoints(v, i_in, i_out, valid, threshold, np.zeros_like(length), length,
+                           band_max, centre, ca, sa)
 
 
 def _floor_ellipses(prob: np.ndarray, threshold: float, cfg: PostprocessConfig,
@@ -565,19 +582,9 @@ def _ring_points(prob: np.ndarray, threshold: float, circles: np.ndarray,
     i_out = np.argmax(below_after, axis=2)
     valid &= (i_in > 0) & below_after.any(axis=2)
 
-    def crossing(i: np.ndarray) -> np.ndarray:
-        i = np.clip(i, 1, n_samp - 1)
-        v0 = np.take_along_axis(v, (i - 1)[..., None], 2)[..., 0]
-        v1 = np.take_along_axis(v, i[..., None], 2)[..., 0]
-        f = np.clip((threshold - v0) / np.where(v1 != v0, v1 - v0, 1.0), 0.0, 1.0)
-        return t0[:, None] + (i - 1 + f) * (length[:, None] / (n_samp - 1))
-
-    t_in, t_out = crossing(i_in), crossing(i_out)
     band_max = np.maximum(cfg.hole_max_band_px, cfg.hole_max_band_frac * circles[:, 2])
-    valid &= (t_out - t_in) <= band_max[:, None]
-    rr = 0.5 * (t_in + t_out)
-    pts = np.stack([cx[:, None] + ca * rr, cy[:, None] + sa * rr], axis=2)
-    return pts.astype(float), valid
+    return _band_midpoints(v, i_in, i_out, valid, threshold, t0, length, band_max,
+                           circles[:, :2], ca, sa)
 
 
 def _arc_ellipses(prob: np.ndarray, thin: np.ndarray,
