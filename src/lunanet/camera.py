@@ -16,6 +16,7 @@ images", J. Astronaut. Sci. 68, 2021), so its ellipse is exact, not a centre plu
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -55,7 +56,7 @@ class Ellipse:
 
     def __post_init__(self) -> None:
         vals = (self.x, self.y, self.a, self.b, self.theta)
-        if not all(np.isfinite(v) for v in vals):
+        if not all(math.isfinite(v) for v in vals):  # math: 20x faster on scalars
             raise GeometryError(f"ellipse parameters must be finite; got {vals}")
         if not (self.a >= self.b > 0):
             raise GeometryError(f"ellipse needs a >= b > 0; got a={self.a}, b={self.b}")
@@ -63,7 +64,7 @@ class Ellipse:
     @property
     def radius(self) -> float:
         """Mean radius ``sqrt(a b)`` in pixels."""
-        return float(np.sqrt(self.a * self.b))
+        return math.sqrt(self.a * self.b)
 
     def as_array(self) -> np.ndarray:
         return np.array([self.x, self.y, self.a, self.b, self.theta])

@@ -136,7 +136,7 @@ class PostprocessConfig:
     hole_min_valid: float = 0.6
     hole_max_band_px: float = 4.0
     hole_max_band_frac: float = 0.6
-    hole_close_px: tuple[int, ...] = (3,)
+    hole_close_px: tuple[int, ...] = ()
     arc_fit: bool = True
     arc_min_radius_px: float = 12.0
     arc_min_length_px: int = 12
@@ -477,7 +477,7 @@ def _floor_ellipses(prob: np.ndarray, threshold: float, cfg: PostprocessConfig,
     labels, ids, centre, r_out = _floors(binary, cfg.max_radius_px)
     r_out = r_out + close_px
     if len(known) and len(centre):
-        k = np.array([[e.x, e.y, e.radius] for e in known])
+        k = _circles(list(known))
         d = np.hypot(centre[:, None, 0] - k[None, :, 0], centre[:, None, 1] - k[None, :, 1])
         seen = ((d <= 0.25 * k[None, :, 2]) & (r_out[:, None] <= k[None, :, 2])).any(axis=1)
         ids, centre, r_out = ids[~seen], centre[~seen], r_out[~seen]
@@ -623,12 +623,15 @@ def _passes(ell: Ellipse, residual: float, cfg: PostprocessConfig) -> bool:
     return r >= cfg.min_radius_px and (cfg.max_radius_px is None or r <= cfg.max_radius_px)
 
 
-def _explained(cand: list[Ellipse], by: list[Ellipse], cfg: PostprocessConfig) -> np.ndarray:
-    """Which of ``cand`` duplicate (the merge test) any ellipse of ``by``."""
-    if not cand or not by:
-        return np.zeros(len(cand), dtype=bool)
-    a = np.array([[e.x, e.y, e.radius] for e in cand])
-    b = np.array([[e.x, e.y, e.radius] for e in by])
+def _circles(ellipses: list[Ellipse]) -> np.ndarray:
+    """``(K, 3)`` array of centre and mean radius ``(x, y, r)``."""
+    return np.array([[e.x, e.y, e.radius] for e in ellipses]).reshape(-1, 3)
+
+
+def _explained(a: np.ndarray, b: np.ndarray, cfg: PostprocessConfig) -> np.ndarray:
+    """Which circles of ``a`` duplicate (the merge test) any of ``b``; both ``(K, 3)``."""
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros(len(a), dtype=bool)
     rmax = np.maximum(a[:, None, 2], b[None, :, 2])
     dist = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
     dup = dist <= np.maximum(cfg.merge_center_px, cfg.merge_center_frac * rmax)
@@ -676,20 +679,9 @@ def probability_to_ellipses(
     if not binary.any():
         return []
     thin = _thin(binary, cfg)
-    contours, _ = cv2.findContours(thin, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
-    found: list[Ellipse] = []
-    weights: list[float] = []
-    for cnt in contours:
-        if len(cnt) < cfg.min_points:
-            continue
-        fit = fit_ellipse(cnt.reshape(-1, 2))
-        if fit is None or not _passes(*fit, cfg):
-            continue
-        found.append(fit[0])
-        weights.append(float(len(cnt)))
+    floor_found: list[Ellipse] = []
+    floor_weights: list[float] = []
     if cfg.hole_fit:
-        floor_found: list[Ellipse] = []
-        floor_weights: list[float] = []
         extra = [t for t in dict.fromkeys(cfg.hole_extra_thresholds) if t != cfg.threshold]
         passes = [(thr, 0) for thr in (cfg.threshold, *extra)]
         passes += [(cfg.threshold, int(c)) for c in cfg.hole_close_px]
@@ -703,7 +695,26 @@ def probability_to_ellipses(
             f, w = _arc_ellipses(p, skel, cfg)
             floor_found += f
             floor_weights += w
-        keep = ~_explained(found, floor_found, cfg)
+    contours, _ = cv2.findContours(thin, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+    contours = [c for c in contours if len(c) >= cfg.min_points]
+    if floor_found and contours:
+        # A contour whose bounding box already matches a floor or arc fit (the merge test on
+        # its centre and half-size) would only be merged into it: skip its fit.
+        x, y, w, h = np.array([cv2.boundingRect(c) for c in contours], dtype=float).T
+        boxes = np.stack([x + 0.5 * (w - 1), y + 0.5 * (h - 1),
+                          np.maximum(0.25 * (w + h - 2), 0.5)], axis=1)
+        skip = _explained(boxes, _circles(floor_found), cfg)
+        contours = [c for c, sk in zip(contours, skip, strict=True) if not sk]
+    found: list[Ellipse] = []
+    weights: list[float] = []
+    for cnt in contours:
+        fit = fit_ellipse(cnt.reshape(-1, 2))
+        if fit is None or not _passes(*fit, cfg):
+            continue
+        found.append(fit[0])
+        weights.append(float(len(cnt)))
+    if floor_found:
+        keep = ~_explained(_circles(found), _circles(floor_found), cfg)
         # Floor fits outweigh any contour (ray counts are offset past the longest contour).
         offset = max(weights, default=0.0) + 1.0
         found = floor_found + [e for e, k in zip(found, keep, strict=True) if k]
