@@ -76,7 +76,8 @@ def test_any_size_gives_ellipses_in_the_image(det: LunaNetDetector, bowls: np.nd
         assert -shape[1] <= e.x <= 2 * shape[1] and -shape[0] <= e.y <= 2 * shape[0]
 
 
-def test_uint16_and_float_inputs_agree_with_uint8(det: LunaNetDetector, bowls: np.ndarray) -> None:
+def test_uint16_and_float_inputs_agree_with_uint8(bowls: np.ndarray) -> None:
+    det = LunaNetDetector(dtype="float32")  # input handling, not arithmetic, is tested here
     p8 = det.probability(bowls)
     p16 = det.probability(bowls.astype(np.uint16) * 257)
     pf = det.probability(bowls.astype(np.float32) / 255.0)
@@ -282,9 +283,25 @@ def test_regression_shipped_model_on_a_fixed_rendered_frame(det: LunaNetDetector
     assert m.precision >= REGRESSION_MIN_PRECISION
 
 
-def test_inference_model_is_fused_and_equals_the_trained_network(det: LunaNetDetector,
-                                                                 bowls: np.ndarray) -> None:
-    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in det.model.modules())
+def test_inference_model_is_fused_and_equals_the_trained_network(bowls: np.ndarray) -> None:
+    det32 = LunaNetDetector(dtype="float32")
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in det32.model.modules())
     trained, _ = load_weights()
-    np.testing.assert_allclose(det.probability(bowls), trained.predict_proba(bowls / 255.0),
+    np.testing.assert_allclose(det32.probability(bowls), trained.predict_proba(bowls / 255.0),
                                atol=1e-4)
+
+
+def test_bfloat16_inference_finds_the_same_craters(bowls: np.ndarray) -> None:
+    from lunanet.detect.lunanet import cpu_has_bf16
+
+    det32, det16 = LunaNetDetector(dtype="float32"), LunaNetDetector(dtype="bfloat16")
+    assert det16.dtype == "bfloat16" and det32.dtype == "float32"
+    assert LunaNetDetector().dtype == ("bfloat16" if cpu_has_bf16() else "float32")
+    p32, p16 = det32.probability(bowls), det16.probability(bowls)
+    assert p16.dtype == np.float32 and np.abs(p16 - p32).max() < 0.25
+    a, b = det32.detect(bowls), det16.detect(bowls)
+    assert len(a) == len(b) >= 3
+    for e in a:  # every float32 rim has a bfloat16 twin within half a pixel
+        assert min(np.hypot(e.x - f.x, e.y - f.y) + abs(e.radius - f.radius) for f in b) < 0.5
+    with pytest.raises(ConfigError, match="dtype"):
+        LunaNetDetector(dtype="float16")

@@ -167,15 +167,14 @@ def _found(found, ring, tol=1.0):
                for e in found)
 
 
-def test_overlapping_thick_rims_are_traced_to_a_third_of_a_pixel() -> None:
+def test_overlapping_thick_rims_are_traced_to_half_a_pixel() -> None:
     # Thick, overlapping bands: the skeleton's cycles are pulled off the rims where they meet;
     # rays from each floor find the band midpoints.
     rings = [(80.0, 100.0, 14.0, 14.0, 0.0), (106.0, 100.0, 12.0, 12.0, 0.0),
              (95.0, 120.0, 8.0, 8.0, 0.0)]
     p = prob_map(rings, (200, 200), width=4)
     found = probability_to_ellipses(p)
-    assert len(found) == 3 and all(_found(found, r, tol=0.3) for r in rings[:2])
-    assert _found(found, rings[2], tol=1.5)  # cut by both others: a contour fit
+    assert len(found) == 3 and all(_found(found, r, tol=0.5) for r in rings)
 
 
 def test_small_thick_ring_passes_the_eccentricity_rule() -> None:

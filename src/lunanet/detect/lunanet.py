@@ -24,7 +24,8 @@ from lunanet.detect.postprocess import PostprocessConfig, probability_to_ellipse
 from lunanet.detect.unet import UNet, UNetConfig, count_parameters, fuse_batchnorm
 from lunanet.errors import ConfigError, DataNotFoundError, ModelError
 
-__all__ = ["DEFAULT_WEIGHTS", "LunaNetDetector", "checksum_path", "load_weights"]
+__all__ = ["DEFAULT_WEIGHTS", "LunaNetDetector", "checksum_path", "cpu_has_bf16",
+           "load_weights"]
 
 #: The weights shipped in the package; their SHA-256 is in ``lunanet_unet.sha256.json`` (a
 #: ``.json`` name so that the package-data globs of pyproject.toml ship it with the weights).
@@ -128,6 +129,22 @@ def load_weights(
     return model, info
 
 
+_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
+
+
+def cpu_has_bf16() -> bool:
+    """Whether this CPU computes bfloat16 natively (x86 ``avx512_bf16`` or ``amx_bf16``).
+
+    Read from ``/proc/cpuinfo`` (Linux); False wherever that is not available. Without these
+    instructions bfloat16 convolutions are emulated and slower than float32.
+    """
+    try:
+        flags = Path("/proc/cpuinfo").read_text(errors="replace")
+    except OSError:
+        return False
+    return "avx512_bf16" in flags or "amx_bf16" in flags
+
+
 class LunaNetDetector:
     """The LunaNet crater detector: U-Net rim probabilities, then ellipse post-processing.
 
@@ -154,6 +171,13 @@ class LunaNetDetector:
         Overlap of neighbouring tiles, px.
     expected_sha256 : str, optional
         Required digest of ``weights``.
+    dtype : {"auto", "float32", "bfloat16"}
+        Arithmetic of the network. ``"auto"`` is bfloat16 on CPUs that compute it natively
+        (:func:`cpu_has_bf16`), else float32. On the project's machine (AMD EPYC with
+        avx512_bf16, 2 threads) bfloat16 halves the network's time per 256x256 frame (31 ms
+        to 15 ms) for rim probabilities within 0.2 of float32, and the same detections:
+        precision and recall equal to 0.005 on 100 training-region frames
+        (``benchmarks/bench_postprocess.py`` and the detector tests).
 
     Notes
     -----
@@ -175,6 +199,7 @@ class LunaNetDetector:
         tile_px: int = 1024,
         overlap_px: int = 64,
         expected_sha256: str | None = None,
+        dtype: str = "auto",
     ) -> None:
         self.model, self.info = load_weights(weights, expected_sha256=expected_sha256)
         base = postprocess or PostprocessConfig()
@@ -197,6 +222,12 @@ class LunaNetDetector:
         # Inference only: fold batch norms into their convolutions and use the channels-last
         # layout (faster 3x3 convolutions on CPU); the output is unchanged up to rounding.
         self.model = fuse_batchnorm(self.model).to(memory_format=torch.channels_last)
+        if dtype == "auto":
+            dtype = "bfloat16" if cpu_has_bf16() else "float32"
+        if dtype not in _DTYPES:
+            raise ConfigError(f"dtype must be 'auto', 'float32' or 'bfloat16'; got {dtype!r}")
+        self.dtype = dtype
+        self.model = self.model.to(_DTYPES[dtype])
 
     @property
     def threshold(self) -> float:
@@ -204,15 +235,16 @@ class LunaNetDetector:
 
     def __repr__(self) -> str:
         return (f"LunaNetDetector(weights={self.info['path']!r}, width="
-                f"{self.model.config.width}, threshold={self.threshold})")
+                f"{self.model.config.width}, threshold={self.threshold}, dtype={self.dtype!r})")
 
     def _run(self, img: np.ndarray) -> np.ndarray:
         from lunanet.detect.unet import pad_to_multiple
 
         padded, (h, w) = pad_to_multiple(img, self.model.config.multiple)
-        t = torch.from_numpy(padded)[None, None].contiguous(memory_format=torch.channels_last)
+        t = torch.from_numpy(padded)[None, None].to(_DTYPES[self.dtype])
+        t = t.contiguous(memory_format=torch.channels_last)
         with torch.inference_mode():
-            p = torch.sigmoid(self.model(t))[0, 0, :h, :w]
+            p = torch.sigmoid(self.model(t).float())[0, 0, :h, :w]
         return p.numpy().astype(np.float32, copy=True)
 
     def probability(self, image: np.ndarray) -> np.ndarray:

@@ -96,7 +96,8 @@ class PostprocessConfig:
     min_points : int
         Contours with fewer points are skipped (an ellipse fit needs at least 5).
     max_residual_px : float
-        Largest accepted mean distance of a contour's points from its fitted ellipse, px.
+        Largest accepted mean distance of the fitted points (contour pixels, or rim points
+        of the floor and arc steps) from their ellipse, px.
     merge_center_px, merge_center_frac, merge_radius_frac : float
         Duplicate test: centres within ``max(merge_center_px, merge_center_frac * r)`` px and
         mean radii within ``merge_radius_frac`` (relative to the larger).
@@ -126,19 +127,19 @@ class PostprocessConfig:
     max_radius_px: float | None = None
     max_axis_difference: float = 0.15
     min_points: int = 8
-    max_residual_px: float = 1.0
+    max_residual_px: float = 1.5
     merge_center_px: float = 2.0
     merge_center_frac: float = 0.25
     merge_radius_frac: float = 0.25
     hole_fit: bool = True
-    hole_extra_thresholds: tuple[float, ...] = (0.9,)
+    hole_extra_thresholds: tuple[float, ...] = (0.6, 0.8, 0.9)
     hole_rays: int = 48
     hole_min_valid: float = 0.6
     hole_max_band_px: float = 4.0
-    hole_max_band_frac: float = 0.6
+    hole_max_band_frac: float = 0.8
     hole_close_px: tuple[int, ...] = ()
     arc_fit: bool = True
-    arc_min_radius_px: float = 12.0
+    arc_min_radius_px: float = 8.0
     arc_min_length_px: int = 12
     arc_max_candidates: int = 64
 
