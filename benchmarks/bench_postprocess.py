@@ -4,10 +4,10 @@ Renders ``--frames`` frames of the **training region** (``region="train"``: the 
 is tuned there, never on the held-out test places), runs the network once per frame, and scores
 each post-processing variant on those maps against the truth (matching and recall rules of
 :mod:`lunanet.detect.metrics`): the paper's pipeline alone (``paper``), the shipped default
-(``default``), and the default without each added pass. It also reports, for the default, the
-recall of catalog craters split by how much of their true rim the network covered (rim points
-within 1 px of a pixel above the threshold): what the post-processing loses versus what the
-network never drew.
+(``default``), the default without each added pass, with the optional dilated-floor pass, and
+any ``--set`` variant. It also reports, for the default, the recall of catalog craters split by
+how much of their true rim the network covered (rim points within 1 px of a pixel above the
+threshold): what the post-processing loses versus what the network never drew.
 
     .venv/bin/python benchmarks/bench_postprocess.py --frames 60 --seed 12 \
         --json benchmarks/results/bench_postprocess_s12.json
@@ -16,6 +16,7 @@ network never drew.
 from __future__ import annotations
 
 import argparse
+import ast
 import json
 import os
 import time
@@ -34,9 +35,9 @@ def variants(base: PostprocessConfig) -> dict[str, PostprocessConfig]:
     return {
         "paper": replace(base, hole_fit=False),
         "default": base,
-        "no_extra_threshold": replace(base, hole_extra_thresholds=()),
-        "no_dilated_floors": replace(base, hole_close_px=()),
+        "no_extra_thresholds": replace(base, hole_extra_thresholds=()),
         "no_arcs": replace(base, arc_fit=False),
+        "plus_dilated_floors": replace(base, hole_close_px=(3,)),
     }
 
 
@@ -60,8 +61,21 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--seed", type=int, default=12)
     ap.add_argument("--weights", default=None, help="LunaNet weights (default: shipped)")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="score one more variant: the default with these PostprocessConfig "
+                         "fields changed (repeatable), e.g. --set max_residual_px=1.0 "
+                         "--set hole_extra_thresholds='(0.9,)'")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
+    changes = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep or key not in PostprocessConfig.__dataclass_fields__:
+            ap.error(f"--set takes FIELD=VALUE with a PostprocessConfig field; got {item!r}")
+        try:
+            changes[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            ap.error(f"--set {key}: {value!r} is not a Python literal (number, tuple, bool)")
 
     det = LunaNetDetector(args.weights)
     frames = generate_frames(args.frames, args.seed, 1.0, region="train")
@@ -69,7 +83,11 @@ def main(argv: list[str] | None = None) -> dict:
     res: dict = {"frames": args.frames, "seed": args.seed, "region": "train",
                  "threshold": det.threshold, "variants": {}}
     rows = []
-    for name, cfg in variants(det.postprocess).items():
+    todo = variants(det.postprocess)
+    if changes:
+        todo["custom"] = replace(det.postprocess, **changes)
+        res["custom"] = changes
+    for name, cfg in todo.items():
         matches, ms = [], []
         for f, p in zip(frames, probs, strict=True):
             t0 = time.perf_counter()

@@ -255,13 +255,14 @@ def test_detect_file_roundtrip(tmp_path: Path, bowls: np.ndarray) -> None:
 
 # --- regression on a fixed rendered frame ------------------------------------------------------
 
-# Measured with the shipped weights (training run .train/run3, best checkpoint of 6,500 steps,
-# threshold 0.7): 33 detections, 23 of the 27 recall-eligible catalog craters found
-# (recall 0.852), precision 1.0.
+# Measured with the shipped weights (training run .train/run4: run3 fine-tuned for 8,000
+# steps, threshold 0.4, default post-processing with the floor and arc steps, bfloat16 on this
+# machine): 39 detections, 26 of the 27 recall-eligible catalog craters found (recall 0.963),
+# precision 1.0. (run3 weights, paper pipeline only: 23/27, 0.852.)
 # The floors sit below those figures; when new weights are shipped, re-measure with
 #   .venv/bin/pytest tests/detect/test_lunanet_detector.py -k regression -s
 # and raise them to just below the new figures.
-REGRESSION_MIN_RECALL = 0.78
+REGRESSION_MIN_RECALL = 0.88
 REGRESSION_MIN_PRECISION = 0.90
 
 
