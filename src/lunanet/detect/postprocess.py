@@ -70,7 +70,8 @@ import numpy as np
 from lunanet.camera import Ellipse
 from lunanet.errors import ConfigError, ImageError
 
-__all__ = ["PostprocessConfig", "fit_ellipse", "merge_duplicates", "probability_to_ellipses"]
+__all__ = ["PostprocessConfig", "fit_ellipse", "fit_ellipses_batched", "merge_duplicates",
+           "probability_to_ellipses"]
 
 _THINNING = ("skeleton", "erode", "none")
 
@@ -432,8 +433,8 @@ def _cast(prob: np.ndarray, labels: np.ndarray, ids: np.ndarray, threshold: floa
 
     On a ray the rim band is the first run above ``threshold`` after the ray's last sample in
     the floor (so rings of small craters inside the floor are passed over); its two ends are
-    interpolated linearly between samples and the midpoint kept. Rays reach ``2 r + 6`` px
-    for a floor of outer radius ``r``, sampled every 0.4 px at most.
+    interpolated linearly between samples and the midpoint kept. Rays reach ``1.5 r + 6`` px
+    for a floor of outer radius ``r``, sampled every 0.4 px (at most 128 samples a ray).
     """
     k, n_rays = len(centre), int(cfg.hole_rays)
     length = (1.5 * r_out + 6.0).astype(np.float32)
