@@ -484,9 +484,6 @@ def _floor_ellipses(prob: np.ndarray, threshold: float, cfg: PostprocessConfig,
         seen = ((d <= 0.25 * k[None, :, 2]) & (r_out[:, None] <= k[None, :, 2])).any(axis=1)
         ids, centre, r_out = ids[~seen], centre[~seen], r_out[~seen]
     prob = np.ascontiguousarray(prob, dtype=np.float32)
-    found: list[Ellipse] = []
-    weights: list[float] = []
-    need = max(cfg.hole_min_valid * cfg.hole_rays, 5)
     # One cast from the floor centroid (a re-cast from the fitted centre was measured to add
     # nothing), in two size groups: small floors need short rays only.
     small = r_out <= 6.0
@@ -495,16 +492,7 @@ def _floor_ellipses(prob: np.ndarray, threshold: float, cfg: PostprocessConfig,
     for g in (small, ~small):
         if g.any():
             pts[g], valid[g] = _cast(prob, labels, ids[g], threshold, centre[g], r_out[g], cfg)
-    n_valid = valid.sum(axis=1)
-    ell, residual = fit_ellipses_batched(pts, valid & (n_valid >= need)[:, None])
-    ok = np.all(np.isfinite(ell), axis=1) & (ell[:, 3] > 0)
-    ell, residual, n_valid = ell[ok], residual[ok], n_valid[ok]
-    for row, res, nv in zip(ell, residual, n_valid, strict=True):
-        e = Ellipse.from_array(row)
-        if _passes(e, float(res), cfg):
-            found.append(e)
-            weights.append(float(nv))
-    return found, weights
+    return _accepted(*_fit_rays(pts, valid, cfg), cfg)
 
 
 def _arc_circles(thin: np.ndarray, min_radius_px: float, min_length_px: int,
@@ -594,21 +582,36 @@ def _arc_ellipses(prob: np.ndarray, thin: np.ndarray,
     """Large craters with broken rims: circles through skeleton arcs, refined on the map."""
     circles = _arc_circles(thin, cfg.arc_min_radius_px, cfg.arc_min_length_px,
                            cfg.arc_max_candidates)
-    found: list[Ellipse] = []
-    weights: list[float] = []
     if len(circles) == 0:
-        return found, weights
+        return [], []
     prob = np.ascontiguousarray(prob, dtype=np.float32)
-    need = max(cfg.hole_min_valid * cfg.hole_rays, 5)
     for _ in range(2):  # refine around the circle, then around the fitted ellipse
         pts, valid = _ring_points(prob, cfg.threshold, circles, cfg)
-        n_valid = valid.sum(axis=1)
-        ell, residual = fit_ellipses_batched(pts, valid & (n_valid >= need)[:, None])
-        ok = np.all(np.isfinite(ell), axis=1) & (ell[:, 3] > 0)
-        ell, residual, n_valid = ell[ok], residual[ok], n_valid[ok]
+        ell, residual, n_valid = _fit_rays(pts, valid, cfg)
         if len(ell) == 0:
-            return found, weights
+            return [], []
         circles = np.column_stack([ell[:, :2], np.sqrt(ell[:, 2] * ell[:, 3])])
+    return _accepted(ell, residual, n_valid, cfg)
+
+
+def _fit_rays(pts: np.ndarray, valid: np.ndarray,
+              cfg: PostprocessConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fit the rim points of each ray set with at least ``hole_min_valid`` valid rays.
+
+    Returns the real ellipses ``(K', 5)``, their residuals and their valid-ray counts.
+    """
+    n_valid = valid.sum(axis=1)
+    need = max(cfg.hole_min_valid * cfg.hole_rays, 5)
+    ell, residual = fit_ellipses_batched(pts, valid & (n_valid >= need)[:, None])
+    ok = np.all(np.isfinite(ell), axis=1) & (ell[:, 3] > 0)
+    return ell[ok], residual[ok], n_valid[ok]
+
+
+def _accepted(ell: np.ndarray, residual: np.ndarray, n_valid: np.ndarray,
+              cfg: PostprocessConfig) -> tuple[list[Ellipse], list[float]]:
+    """The fits that pass :func:`_passes`, with their ray counts as merge weights."""
+    found: list[Ellipse] = []
+    weights: list[float] = []
     for row, res, nv in zip(ell, residual, n_valid, strict=True):
         e = Ellipse.from_array(row)
         if _passes(e, float(res), cfg):
