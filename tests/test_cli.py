@@ -3,6 +3,7 @@ import os
 import subprocess
 import sys
 
+from lunanet.catalog import SHIPPED_DIR
 from lunanet.cli import main
 
 
@@ -11,8 +12,21 @@ def test_catalog_info_json(tmp_path, capsys):
     assert main(["catalog", "info", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     assert data["head2010"] == 5185 and data["povilaitis2018"] == 19335 and data["total"] == 24520
-    assert data["data_dir"] == os.environ["LUNANET_DATA_DIR"]
+    if os.environ.get("LUNANET_DATA_DIR"):
+        assert data["data_dir"] == os.environ["LUNANET_DATA_DIR"]
+        assert data["data_source"] == "$LUNANET_DATA_DIR"
+    else:
+        assert data["data_source"] == "shipped copy" and data["data_dir"] == str(SHIPPED_DIR)
     assert "5185" in capsys.readouterr().out
+
+
+def test_catalog_info_uses_the_data_dir_env(tmp_path, data_dir, monkeypatch):
+    monkeypatch.setenv("LUNANET_DATA_DIR", str(data_dir))
+    out = tmp_path / "out.json"
+    assert main(["catalog", "info", "--quiet", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["data_dir"] == str(data_dir) and data["data_source"] == "$LUNANET_DATA_DIR"
+    assert data["total"] == 24520
 
 
 def test_quiet_prints_nothing(tmp_path, capsys):

@@ -91,6 +91,7 @@ def catalog_info(
         "povilaitis2018": cat.count("povilaitis2018"),
         "total": len(cat),
         "data_dir": cat.data_dir,
+        "data_source": cat.data_source,
         "head2010_diameter_km": [
             float(cat.diameter_km[head].min()),
             float(cat.diameter_km[head].max()),
@@ -110,7 +111,7 @@ def catalog_info(
             ("Head 2010 (>= 20 km)", payload["head2010"]),
             ("Povilaitis 2018 (5-20 km)", payload["povilaitis2018"]),
             ("total", payload["total"]),
-            ("data dir", payload["data_dir"]),
+            ("data dir", f"{payload['data_dir']} ({payload['data_source']})"),
         ],
         quiet,
     )

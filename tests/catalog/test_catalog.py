@@ -1,4 +1,6 @@
 import functools
+import gzip
+import hashlib
 import http.server
 import shutil
 import threading
@@ -10,13 +12,22 @@ from lunanet import camera as cm
 from lunanet import moon
 from lunanet.catalog import (
     CATALOG_FILES,
+    SHIPPED_DIR,
     find_catalog_file,
     load_catalog,
+    locate_catalog_file,
     read_head2010,
     read_povilaitis2018,
     visible_craters,
 )
+from lunanet.catalog import data as catalog_data
 from lunanet.errors import CatalogError, DataNotFoundError
+
+
+@pytest.fixture
+def no_shipped_copy(tmp_path, monkeypatch):
+    """As if the package had been installed without its data (so the fetch is reached)."""
+    monkeypatch.setattr(catalog_data, "SHIPPED_DIR", tmp_path / "no-shipped-copy")
 
 
 def test_counts_and_quirks(catalog, data_dir):
@@ -136,7 +147,7 @@ def test_non_numeric_row(tmp_path):
         read_head2010(p)
 
 
-def test_empty_directory_names_every_place(tmp_path, monkeypatch):
+def test_empty_directory_names_every_place(tmp_path, monkeypatch, no_shipped_copy):
     monkeypatch.setenv("LUNANET_DATA_DIR", str(tmp_path / "nothing"))
     monkeypatch.setenv("LUNANET_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.setenv("LUNANET_NO_FETCH", "1")
@@ -145,6 +156,7 @@ def test_empty_directory_names_every_place(tmp_path, monkeypatch):
     msg = str(info.value)
     assert "LUNANET_DATA_DIR" in msg and str(tmp_path / "nothing") in msg
     assert "user cache" in msg and str(tmp_path / "cache") in msg and "Fix:" in msg
+    assert "shipped copy" in msg and str(tmp_path / "no-shipped-copy") in msg
     with pytest.raises(DataNotFoundError, match="given data directory"):
         load_catalog(tmp_path)
 
@@ -161,7 +173,7 @@ def http_server(data_dir):
     server.server_close()
 
 
-def test_fetch_from_local_server(http_server, tmp_path, monkeypatch):
+def test_fetch_from_local_server(http_server, tmp_path, monkeypatch, no_shipped_copy):
     monkeypatch.delenv("LUNANET_DATA_DIR", raising=False)
     monkeypatch.delenv("LUNANET_NO_FETCH", raising=False)
     monkeypatch.setenv("LUNANET_CACHE_DIR", str(tmp_path / "cache"))
@@ -175,7 +187,7 @@ def test_fetch_from_local_server(http_server, tmp_path, monkeypatch):
     )
 
 
-def test_fetch_refuses_corrupt_download(tmp_path, monkeypatch, data_dir):
+def test_fetch_refuses_corrupt_download(tmp_path, monkeypatch, data_dir, no_shipped_copy):
     served = tmp_path / "served"
     served.mkdir()
     (served / "HeadCraters.csv").write_bytes((data_dir / "HeadCraters.csv").read_bytes()[:-10])
@@ -194,3 +206,65 @@ def test_fetch_refuses_corrupt_download(tmp_path, monkeypatch, data_dir):
     finally:
         server.shutdown()
         server.server_close()
+
+
+# -- the copy shipped in the package ---------------------------------------------------------
+
+
+def test_shipped_copy_is_the_distributed_file(monkeypatch, tmp_path):
+    monkeypatch.delenv("LUNANET_DATA_DIR", raising=False)
+    monkeypatch.setenv("LUNANET_CACHE_DIR", str(tmp_path / "empty-cache"))
+    monkeypatch.setenv("LUNANET_NO_FETCH", "1")
+    assert (SHIPPED_DIR / "README.md").is_file()  # origin and licence travel with the data
+    for name, digest in CATALOG_FILES.items():
+        loc = locate_catalog_file(name)
+        assert loc.place == "shipped copy" and loc.path == SHIPPED_DIR / f"{name}.gz"
+        raw = gzip.decompress(loc.path.read_bytes())
+        assert hashlib.sha256(raw).hexdigest() == digest
+        assert len(raw) > 2 * loc.path.stat().st_size  # it is compressed
+    cat = load_catalog()
+    assert len(cat) == 24520 and cat.data_source == "shipped copy"
+    assert cat.data_dir == str(SHIPPED_DIR)
+
+
+def test_readers_read_the_gzip_copy_as_the_plain_file(data_dir):
+    for reader, name in [(read_head2010, "HeadCraters.csv"), (read_povilaitis2018,
+                                                               "LROCCraters.csv")]:
+        a, b = reader(SHIPPED_DIR / f"{name}.gz"), reader(data_dir / name)
+        for col in ("lat_deg", "lon_deg", "diameter_km", "tag"):
+            np.testing.assert_array_equal(getattr(a, col), getattr(b, col))
+
+
+def test_data_dir_env_and_cache_come_before_the_shipped_copy(data_dir, tmp_path, monkeypatch):
+    monkeypatch.setenv("LUNANET_NO_FETCH", "1")
+    monkeypatch.setenv("LUNANET_DATA_DIR", str(data_dir))
+    monkeypatch.setenv("LUNANET_CACHE_DIR", str(tmp_path / "empty-cache"))
+    assert locate_catalog_file("HeadCraters.csv").place == "$LUNANET_DATA_DIR"
+    cat = load_catalog()
+    assert cat.data_source == "$LUNANET_DATA_DIR" and cat.data_dir == str(data_dir)
+    monkeypatch.delenv("LUNANET_DATA_DIR")
+    monkeypatch.setenv("LUNANET_CACHE_DIR", str(data_dir))
+    loc = locate_catalog_file("LROCCraters.csv")
+    assert loc.place == "user cache" and loc.path == data_dir / "LROCCraters.csv"
+    explicit = load_catalog(data_dir)
+    assert explicit.data_source == "explicit path"
+
+
+def test_damaged_shipped_copy_is_refused(data_dir, tmp_path, monkeypatch):
+    monkeypatch.delenv("LUNANET_DATA_DIR", raising=False)
+    monkeypatch.setenv("LUNANET_CACHE_DIR", str(tmp_path / "empty-cache"))
+    monkeypatch.setenv("LUNANET_NO_FETCH", "1")
+    shipped = tmp_path / "shipped"
+    shipped.mkdir()
+    monkeypatch.setattr(catalog_data, "SHIPPED_DIR", shipped)
+    raw = (data_dir / "HeadCraters.csv").read_bytes()
+    gz = shipped / "HeadCraters.csv.gz"
+    gz.write_bytes(gzip.compress(raw.replace(b"76.8884964", b"76.8884965", 1), mtime=0))
+    with pytest.raises(CatalogError, match="decompressed bytes .* shipped copy is damaged"):
+        find_catalog_file("HeadCraters.csv")
+    good = gzip.compress(raw, mtime=0)
+    gz.write_bytes(good[: len(good) // 2])
+    with pytest.raises(CatalogError, match="damaged gzip file"):
+        find_catalog_file("HeadCraters.csv")
+    gz.write_bytes(good)
+    assert find_catalog_file("HeadCraters.csv") == gz

@@ -9,6 +9,7 @@ import re
 import numpy as np
 import pytest
 
+from doubles import synthetic_trial
 from lunanet.errors import ConfigError
 from lunanet.report import (
     PAPER,
@@ -18,7 +19,7 @@ from lunanet.report import (
     track_length_table,
     write_report,
 )
-from lunanet.sim.montecarlo import run_montecarlo, synthetic_trial
+from lunanet.sim.montecarlo import run_montecarlo
 from lunanet.sim.persistence import RunStore
 from lunanet.sim.results import TrialResult
 from lunanet.sim.scenario import load_config

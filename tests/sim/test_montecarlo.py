@@ -9,15 +9,11 @@ from pathlib import Path
 
 import pytest
 
+from doubles import synthetic_trial
 from lunanet.cli import main
 from lunanet.errors import ConfigError, LunaNetError
 from lunanet.sim import montecarlo as mc
-from lunanet.sim.montecarlo import (
-    demo_config,
-    group_from_trial_fn,
-    run_montecarlo,
-    synthetic_trial,
-)
+from lunanet.sim.montecarlo import demo_config, group_from_trial_fn, run_montecarlo
 from lunanet.sim.persistence import RunStore, trial_key, trials_equal
 from lunanet.sim.scenario import load_config
 

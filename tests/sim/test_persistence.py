@@ -8,8 +8,8 @@ import os
 import numpy as np
 import pytest
 
+from doubles import synthetic_trial
 from lunanet.errors import ConfigError
-from lunanet.sim.montecarlo import synthetic_trial
 from lunanet.sim.persistence import (
     RunStore,
     atomic_write_bytes,

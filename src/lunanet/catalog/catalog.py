@@ -11,7 +11,7 @@ from scipy.spatial import cKDTree
 
 from lunanet import moon
 from lunanet.camera import Camera, Pose, project_craters
-from lunanet.catalog.data import find_catalog_file
+from lunanet.catalog.data import locate_catalog_file
 from lunanet.catalog.readers import RawCatalog, read_head2010, read_povilaitis2018
 from lunanet.errors import GeometryError
 
@@ -35,6 +35,12 @@ class CraterCatalog:
         Index into :data:`SOURCES`.
     tag : numpy.ndarray of str
         The Povilaitis ``tag`` column as distributed (``standard``, ``?``, ...); ``""`` for Head.
+    data_dir : str or None
+        Folder the files were read from (for the shipped copy, the package folder
+        ``lunanet/catalog/shipped``, whose files are gzip-compressed).
+    data_source : str or None
+        Where that folder came from: ``"explicit path"``, ``"$LUNANET_DATA_DIR"``,
+        ``"user cache"``, ``"shipped copy"`` or ``"fetched into the user cache"``.
     """
 
     lat_deg: np.ndarray
@@ -43,6 +49,7 @@ class CraterCatalog:
     source: np.ndarray
     tag: np.ndarray
     data_dir: str | None = None
+    data_source: str | None = None
     ids: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
@@ -87,10 +94,16 @@ class CraterCatalog:
             self.source[index],
             self.tag[index],
             self.data_dir,
+            self.data_source,
         )
 
     @classmethod
-    def from_raw(cls, parts: dict[str, RawCatalog], data_dir: str | None = None) -> CraterCatalog:
+    def from_raw(
+        cls,
+        parts: dict[str, RawCatalog],
+        data_dir: str | None = None,
+        data_source: str | None = None,
+    ) -> CraterCatalog:
         lat, lon, d, src, tag = [], [], [], [], []
         for name, raw in parts.items():
             lat.append(raw.lat_deg)
@@ -105,6 +118,7 @@ class CraterCatalog:
             np.concatenate(src),
             np.concatenate(tag).astype(str),
             data_dir,
+            data_source,
         )
 
     def query_cone(self, direction: np.ndarray, half_angle_rad: float) -> np.ndarray:
@@ -115,25 +129,31 @@ class CraterCatalog:
         return np.asarray(self.tree.query_ball_point(u, chord), dtype=int)
 
 
-_CACHE: dict[tuple[str, str], CraterCatalog] = {}
+_CACHE: dict[tuple[str, str, str, str], CraterCatalog] = {}
 
 
 def load_catalog(
     data_dir: str | os.PathLike | None = None, *, verify: bool = True
 ) -> CraterCatalog:
-    """Load and merge both catalogs from the data directory (see :mod:`lunanet.catalog.data`).
+    """Load and merge both catalogs (see :mod:`lunanet.catalog.data` for where they are found).
 
-    Results are cached per resolved folder, so repeated calls are free.
+    Without ``data_dir`` and ``$LUNANET_DATA_DIR``, and with an empty user cache, this reads the
+    compressed copy shipped in the package, so it works offline on a fresh install.
+    Results are cached per resolved file pair and place, so repeated calls are free.
     """
-    head_path = find_catalog_file("HeadCraters.csv", data_dir, verify=verify)
-    lroc_path = find_catalog_file("LROCCraters.csv", data_dir, verify=verify)
-    key = (str(head_path.resolve()), str(lroc_path.resolve()))
+    head = locate_catalog_file("HeadCraters.csv", data_dir, verify=verify)
+    lroc = locate_catalog_file("LROCCraters.csv", data_dir, verify=verify)
+    # The places are in the key so that a catalog says truly where it came from.
+    key = (str(head.path.resolve()), str(lroc.path.resolve()), head.place, lroc.place)
     if key not in _CACHE:
         parts = {
-            "head2010": read_head2010(head_path),
-            "povilaitis2018": read_povilaitis2018(lroc_path),
+            "head2010": read_head2010(head.path),
+            "povilaitis2018": read_povilaitis2018(lroc.path),
         }
-        _CACHE[key] = CraterCatalog.from_raw(parts, str(head_path.parent))
+        source = head.place
+        if lroc.place != head.place:
+            source = f"{head.place} (Head 2010), {lroc.place} (Povilaitis 2018)"
+        _CACHE[key] = CraterCatalog.from_raw(parts, str(head.path.parent), source)
     return _CACHE[key]
 
 

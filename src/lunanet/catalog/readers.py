@@ -2,7 +2,8 @@
 
 Quirks handled (see the data README): ``HeadCraters.csv`` has carriage-return-only line endings;
 ``LROCCraters.csv`` starts with an unnamed index column and a stale second index column, and its
-``tag`` column is ``standard``, ``?`` or a few stray strings, which are kept verbatim.
+``tag`` column is ``standard``, ``?`` or a few stray strings, which are kept verbatim. Either
+file may also be given gzip-compressed (as the package ships them): it is decompressed first.
 
 References
 ----------
@@ -22,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lunanet.catalog.data import read_catalog_bytes
 from lunanet.errors import CatalogError
 
 __all__ = ["RawCatalog", "read_head2010", "read_povilaitis2018"]
@@ -41,10 +43,7 @@ class RawCatalog:
 
 
 def _read_rows(path: Path) -> list[list[str]]:
-    try:
-        raw = Path(path).read_bytes()
-    except OSError as exc:
-        raise CatalogError(f"cannot read catalog file {path}: {exc.strerror}") from exc
+    raw = read_catalog_bytes(path)
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
@@ -103,14 +102,21 @@ def _parse(
 
 
 def read_head2010(path: str | Path) -> RawCatalog:
-    """Read ``HeadCraters.csv`` (columns ``Lon,Lat,Diam_km``; CR line endings)."""
+    """Read ``HeadCraters.csv`` (columns ``Lon,Lat,Diam_km``; CR line endings), or its gzip copy.
+
+    Returns degrees (east longitude folded into [-180, 180]) and kilometres.
+    """
     path = Path(path)
     cols = {"lon": "Lon", "lat": "Lat", "diameter": "Diam_km"}
     return _parse(path, _read_rows(path), cols, None)
 
 
 def read_povilaitis2018(path: str | Path) -> RawCatalog:
-    """Read ``LROCCraters.csv`` (columns ``,Unnamed: 0,Diameter (km),Long,Lat,tag``)."""
+    """Read ``LROCCraters.csv`` (columns ``,Unnamed: 0,Diameter (km),Long,Lat,tag``), or its gzip
+    copy.
+
+    Returns degrees (east longitude folded into [-180, 180]) and kilometres; ``tag`` verbatim.
+    """
     path = Path(path)
     cols = {"lon": "Long", "lat": "Lat", "diameter": "Diameter (km)"}
     return _parse(path, _read_rows(path), cols, "tag")

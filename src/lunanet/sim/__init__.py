@@ -21,7 +21,6 @@ __all__ = [
     "run_montecarlo",
     "run_trajectory_group",
     "run_trial",
-    "synthetic_trial",
     "trials_equal",
 ]
 
@@ -37,7 +36,6 @@ _SOURCES = {
     "run_montecarlo": "lunanet.sim.montecarlo",
     "run_trajectory_group": "lunanet.sim.trial",
     "run_trial": "lunanet.sim.trial",
-    "synthetic_trial": "lunanet.sim.montecarlo",
     "trials_equal": "lunanet.sim.persistence",
 }
 
