@@ -460,9 +460,35 @@ def rim_loss(logits: torch.Tensor, target: torch.Tensor, *, pos_weight: float = 
     return bce + dice_weight * dice
 
 
+def _augment_photometry(im: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """What real cameras and mosaics do to a frame: gamma, contrast, blur, noise, hot pixels.
+
+    ``im`` is float32 in [0, 1]; the result is quantised back to 8-bit levels. Gamma
+    0.6-1.6, contrast about the mean x0.6-1.5 (clipped), Gaussian blur sigma 0-1 px on a
+    third of the crops, read noise 0-3 DN, and 0.2 % salt-and-pepper pixels on a tenth.
+    Global gain alone is not applied: the network standardises each image, so brightness
+    robustness is tested, not trained (the paper's protocol).
+    """
+    g = float(np.exp(rng.uniform(np.log(0.6), np.log(1.6))))
+    out = np.power(np.clip(im, 0.0, 1.0), g)
+    m = float(out.mean())
+    out = m + (out - m) * float(rng.uniform(0.6, 1.5))
+    if rng.random() < 1 / 3:
+        out = cv2.GaussianBlur(out, (0, 0), float(rng.uniform(0.3, 1.0)))
+    out = out + rng.normal(0.0, rng.uniform(0.0, 3.0) / 255.0, out.shape).astype(np.float32)
+    if rng.random() < 0.1:
+        k = max(1, int(0.002 * out.size))
+        idx = rng.integers(0, out.size, k)
+        out.reshape(-1)[idx] = rng.integers(0, 2, k).astype(np.float32)
+    return (np.round(np.clip(out, 0.0, 1.0) * 255.0) / 255.0).astype(np.float32)
+
+
 def _sample_batch(ds: RimDataset, index: np.ndarray, rng: np.random.Generator, batch: int,
-                  crop: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Random crops with random flips and quarter turns from frames ``index``."""
+                  crop: int, *, augment: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """Random crops with random flips and quarter turns from frames ``index``.
+
+    With ``augment``, each crop also gets :func:`_augment_photometry`.
+    """
     _, h, w = ds.images.shape
     frames = rng.choice(index, size=batch)
     y0 = rng.integers(0, h - crop + 1, batch)
@@ -477,7 +503,8 @@ def _sample_batch(ds: RimDataset, index: np.ndarray, rng: np.random.Generator, b
         im, mk = np.rot90(im, turns[j]), np.rot90(mk, turns[j])
         if flips[j]:
             im, mk = im[:, ::-1], mk[:, ::-1]
-        xs[j, 0] = im / np.float32(255.0)
+        x = np.ascontiguousarray(im, dtype=np.float32) / np.float32(255.0)
+        xs[j, 0] = _augment_photometry(x, rng) if augment else x
         ys[j, 0] = mk
     return torch.from_numpy(xs), torch.from_numpy(ys)
 
@@ -583,6 +610,9 @@ class TrainConfig:
         Fine-tuning: start from the weights of this checkpoint (``best.pt`` or
         ``checkpoint.pt`` of an earlier run with the same network), with a fresh optimiser and
         learning-rate schedule; None starts from random weights (seeded).
+    augment : bool
+        Photometric augmentation of the training crops (gamma, contrast, blur, noise, hot
+        pixels; see ``_augment_photometry``), for real imagery.
     """
 
     out_dir: str = ".train/run"
@@ -606,6 +636,7 @@ class TrainConfig:
     seed: int = 0
     synthetic: bool = False
     init_from: str | None = None
+    augment: bool = False
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "crop_px", "val_every", "val_frames", "threads"):
@@ -716,6 +747,7 @@ def train(
     resume: bool = False,
     progress: bool = True,
     dataset: RimDataset | None = None,
+    val_index: np.ndarray | None = None,
     max_minutes: float | None = None,
     stop_at_step: int | None = None,
 ) -> TrainResult:
@@ -732,6 +764,9 @@ def train(
         Show tqdm bars.
     dataset : RimDataset, optional
         Use these frames instead of building/reading the data set.
+    val_index : numpy.ndarray of int, optional
+        Frames of ``dataset`` to validate on (e.g. frames of a validation region); all the
+        others are trained on. Default: the seeded ``val_fraction`` split.
     max_minutes : float, optional
         Stop (with a checkpoint) after this much wall time; resume to go on.
     stop_at_step : int, optional
@@ -754,7 +789,13 @@ def train(
             raise ConfigError(
                 f"crop_px {cfg.crop_px} exceeds the frames ({ds.images.shape[1:]}) of the data set"
             )
-        train_idx, val_idx = _split(len(ds), cfg)
+        if val_index is None:
+            train_idx, val_idx = _split(len(ds), cfg)
+        else:
+            val_idx = np.unique(np.asarray(val_index, dtype=int))
+            if len(val_idx) == 0 or val_idx[0] < 0 or val_idx[-1] >= len(ds):
+                raise ConfigError(f"val_index must name frames 0..{len(ds) - 1}")
+            train_idx = np.setdiff1d(np.arange(len(ds)), val_idx)
         val_idx = val_idx[: cfg.val_frames]
 
         torch.manual_seed(cfg.seed)
@@ -816,7 +857,8 @@ def train(
         while step < cfg.steps:
             for g in opt.param_groups:
                 g["lr"] = _lr_at(cfg, step)
-            x, y = _sample_batch(ds, train_idx, rng, cfg.batch_size, cfg.crop_px)
+            x, y = _sample_batch(ds, train_idx, rng, cfg.batch_size, cfg.crop_px,
+                                 augment=cfg.augment)
             opt.zero_grad(set_to_none=True)
             loss = rim_loss(model(x), y, pos_weight=cfg.pos_weight, dice_weight=cfg.dice_weight)
             if not torch.isfinite(loss):
@@ -1036,17 +1078,3 @@ def export_weights(
             "threshold": float(threshold), "threshold_source": threshold_source,
             "step": int(ck["step"]), "n_parameters": int(ck["n_parameters"]),
             "size_bytes": out.stat().st_size}
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m lunanet.detect.train ...`` is ``lunanet train ...``."""
-    import sys
-
-    from lunanet.cli import main as cli_main
-
-    return cli_main(["train", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())
-

@@ -9,18 +9,24 @@ the reference sphere, converts the hits to raster coordinates, reads only the wi
 covers them (``rasterio`` windowed reads, split at the antimeridian for global rasters) and
 resamples bilinearly.
 
+:func:`read_georef`, :class:`RasterReader` and :func:`write_dem_geotiff` are the raster side of
+:mod:`lunanet.render.dem` (georeference checks, windowed reads, the shipped DEM region).
+
 This is the only module of the package that imports ``rasterio``.
 """
 
 from __future__ import annotations
 
 import os
+import threading
 import warnings
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 import rasterio
+import rasterio.crs
+import rasterio.transform
 from rasterio.errors import NotGeoreferencedWarning
 from rasterio.windows import Window
 
@@ -28,7 +34,20 @@ from lunanet import moon
 from lunanet.camera import Camera, Pose
 from lunanet.errors import DataNotFoundError, ImageError
 
-__all__ = ["MosaicFrame", "mosaic_frame", "read_projection"]
+__all__ = [
+    "MOON_CRS_WKT",
+    "MosaicFrame",
+    "RADIUS_TOLERANCE_M",
+    "RasterGeoref",
+    "RasterReader",
+    "mosaic_frame",
+    "orthographic_crop",
+    "raster_pixel_m",
+    "read_georef",
+    "read_projection",
+    "sample_latlon",
+    "write_dem_geotiff",
+]
 
 
 @dataclass(frozen=True)
@@ -163,18 +182,66 @@ def mosaic_frame(
     ImageError
         Not georeferenced, not simple cylindrical, rotated, or no such band.
     """
+    lat, lon, hit = _ground_latlon(camera, pose)
+    values, valid, window = sample_latlon(path, lat, lon, hit, band=band, fill=fill)
+    return MosaicFrame(values, valid, lat, lon, window)
+
+
+def _open(path: str | os.PathLike):
     path = os.fspath(path)
     if not os.path.isfile(path):
-        raise DataNotFoundError(f"mosaic file {path} not found")
-    lat, lon, hit = _ground_latlon(camera, pose)
-    h, w = lat.shape
+        raise DataNotFoundError(f"raster file {path} not found")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", NotGeoreferencedWarning)
         try:
-            ds = rasterio.open(path)
+            return rasterio.open(path)
         except rasterio.errors.RasterioIOError as exc:
             raise ImageError(f"{path} is not a readable raster: {exc}") from exc
-    with ds:
+
+
+def sample_latlon(
+    path: str | os.PathLike,
+    lat_deg: np.ndarray,
+    lon_deg: np.ndarray,
+    hit: np.ndarray | None = None,
+    *,
+    band: int = 1,
+    fill: float = 0.0,
+    prefilter_px: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray, tuple[int, int, int, int]]:
+    """Bilinear samples of a simple-cylindrical GeoTIFF at ground points.
+
+    Parameters
+    ----------
+    path : path-like
+        GeoTIFF (geographic lon/lat or ``+proj=eqc`` on the lunar sphere).
+    lat_deg, lon_deg : numpy.ndarray, shape (H, W)
+        Planetocentric latitude and east longitude of each sample, deg.
+    hit : numpy.ndarray of bool, optional
+        Which samples exist (default: all finite ones).
+    band : int
+        Raster band (1-based).
+    fill : float
+        Value where not valid.
+    prefilter_px : float
+        Gaussian sigma (raster pixels) applied to the window before resampling: the
+        anti-aliasing filter when the samples are sparser than the raster's pixels.
+
+    Returns
+    -------
+    values : numpy.ndarray of float32, shape (H, W)
+    valid : numpy.ndarray of bool, shape (H, W)
+        Inside the raster and not nodata.
+    window : (int, int, int, int)
+        ``(row_off, col_off, height, width)`` read.
+    """
+    lat = np.asarray(lat_deg, dtype=float)
+    lon = np.asarray(lon_deg, dtype=float)
+    if hit is None:
+        hit = np.isfinite(lat) & np.isfinite(lon)
+    h, w = lat.shape
+    with _open(path) as ds:
+        path = ds.name
         proj = read_projection(ds)
         if not (1 <= band <= ds.count):
             raise ImageError(f"{path} has {ds.count} band(s); band {band} does not exist")
@@ -207,10 +274,11 @@ def mosaic_frame(
             col = centre + (col - centre + ds.width / 2) % ds.width - ds.width / 2
         ok = hit.copy()
         if np.any(ok):
-            r0 = int(np.floor(np.min(row[ok]))) - 1
-            r1 = int(np.ceil(np.max(row[ok]))) + 2
-            c0 = int(np.floor(np.min(col[ok]))) - 1
-            c1 = int(np.ceil(np.max(col[ok]))) + 2
+            pad = 1 + int(np.ceil(3 * prefilter_px))
+            r0 = int(np.floor(np.min(row[ok]))) - pad
+            r1 = int(np.ceil(np.max(row[ok]))) + 1 + pad
+            c0 = int(np.floor(np.min(col[ok]))) - pad
+            c1 = int(np.ceil(np.max(col[ok]))) + 1 + pad
         else:
             r0 = r1 = c0 = c1 = 0
         rr0, rr1 = max(r0, 0), min(r1, ds.height)
@@ -229,6 +297,11 @@ def mosaic_frame(
                 bad |= data == np.float32(nodata)
             data_f = np.where(bad, 0.0, data).astype(np.float32)
             weight = (~bad).astype(np.float32)
+            if prefilter_px > 0:
+                data_f = cv2.GaussianBlur(data_f * weight, (0, 0), prefilter_px)
+                wsum = cv2.GaussianBlur(weight, (0, 0), prefilter_px)
+                data_f = np.where(wsum > 1e-6, data_f / np.maximum(wsum, 1e-6), 0.0)
+                data_f = data_f.astype(np.float32)
             mapx = (col - cc0).astype(np.float32)
             mapy = (row - rr0).astype(np.float32)
             val = cv2.remap(data_f, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
@@ -239,4 +312,391 @@ def mosaic_frame(
                 inside &= col <= ds.width - 0.5
             valid = hit & inside & (wgt > 0.999)
             values = np.where(valid, val, np.float32(fill)).astype(np.float32)
-    return MosaicFrame(values, valid, lat, lon, window)
+    return values, valid, window
+
+
+def raster_pixel_m(path: str | os.PathLike) -> float:
+    """North-south size of one raster pixel on the ground, m."""
+    with _open(path) as ds:
+        proj = read_projection(ds)
+        step = abs(ds.transform.e)
+        return float(np.radians(step) * proj.radius_m) if proj.kind == "longlat" else float(step)
+
+
+def orthographic_crop(
+    path: str | os.PathLike,
+    grid,
+    *,
+    band: int = 1,
+    fill: float = 0.0,
+    antialias: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Reproject a simple-cylindrical GeoTIFF into an orthographic frame.
+
+    Parameters
+    ----------
+    path : path-like
+        GeoTIFF (mosaic or DEM).
+    grid : lunanet.render.ortho.OrthoGrid
+        The frame.
+    band, fill : int, float
+        As :func:`sample_latlon`.
+    antialias : bool
+        When the frame's pixels are larger than the raster's, low-pass the raster first
+        (Gaussian of sigma ``0.5 sqrt(f^2 - 1)`` raster px for a size ratio ``f``), so that a
+        coarse frame averages the raster as a camera would instead of point-sampling it.
+
+    Returns
+    -------
+    values : numpy.ndarray of float32, shape (size, size)
+    valid : numpy.ndarray of bool, shape (size, size)
+    """
+    lat, lon = grid.pixel_latlon()
+    sigma = 0.0
+    if antialias:
+        f = grid.gsd_m / raster_pixel_m(path)
+        sigma = 0.5 * float(np.sqrt(max(f * f - 1.0, 0.0)))
+    values, valid, _ = sample_latlon(path, lat, lon, band=band, fill=fill, prefilter_px=sigma)
+    return values, valid
+
+
+# --------------------------------------------------------------------------------------------
+# Georeference check, windowed reader and writer for DEMs (used by lunanet.render.dem)
+# --------------------------------------------------------------------------------------------
+
+MOON_CRS_WKT = (
+    'GEOGCS["Moon (2015) - Sphere / Ocentric",DATUM["Moon (2015) - Sphere",'
+    'SPHEROID["Moon (2015) - Sphere",1737400,0]],PRIMEM["Reference Meridian",0],'
+    'UNIT["degree",0.0174532925199433,AUTHORITY["EPSG","9122"]],'
+    'AXIS["Latitude",NORTH],AXIS["Longitude",EAST]]'
+)
+"""``IAU_2015:30100`` (Moon 2015 sphere, planetocentric), as GeoTIFF can store it."""
+
+RADIUS_TOLERANCE_M = 1.0
+"""Largest accepted difference between a DEM's CRS sphere and :data:`lunanet.moon.RADIUS_M`, m.
+
+DEM heights are read as metres above the 1737.4 km sphere; a raster on another sphere (e.g.
+1737.15 km, or an Earth ellipsoid left by a tool that lost the lunar CRS) almost always means
+heights on another datum, so it is refused rather than silently offset."""
+
+_FIX_CRS = (
+    "if the heights are metres above the 1737.4 km sphere, re-tag it with "
+    "gdal_edit.py -a_srs '+proj=longlat +R=1737400 +no_defs' FILE (or +proj=eqc +R=1737400)"
+)
+
+
+@dataclass(frozen=True)
+class RasterGeoref:
+    """Where a simple-cylindrical raster lies on the Moon, in degrees (pixel-is-area).
+
+    Pixel ``(row i, col j)`` covers longitudes ``lon_west_deg + j dlon_deg ... + (j+1) dlon_deg``
+    and latitudes ``lat_north_deg - (i+1) dlat_deg ... - i dlat_deg``; its centre is at
+    ``+0.5`` px. Rasters tagged pixel-is-point (``AREA_OR_POINT=Point``) are shifted to this
+    convention by GDAL when read (``GTIFF_POINT_GEO_IGNORE`` left at its default).
+
+    Attributes
+    ----------
+    path : str
+        File.
+    width, height : int
+        Columns and rows, px.
+    lon_west_deg, lat_north_deg : float
+        West and north edges of the raster (planetocentric, east longitude), deg.
+    dlon_deg, dlat_deg : float
+        Pixel width in longitude and height in latitude, deg (both > 0).
+    radius_m : float
+        Sphere radius of the raster's CRS, m.
+    projection : str
+        ``"longlat"`` (geographic) or ``"eqc"`` (equirectangular in metres).
+    band : int
+        Band read (1-based).
+    dtype : str
+        Stored data type.
+    nodata : float or None
+        Stored nodata value.
+    scale, offset : float
+        Height in metres = stored value * scale + offset (GDAL scale/offset, unit ``km``
+        folded in).
+    block_shape : tuple of int
+        Internal (rows, cols) block of the file.
+    """
+
+    path: str
+    width: int
+    height: int
+    lon_west_deg: float
+    lat_north_deg: float
+    dlon_deg: float
+    dlat_deg: float
+    radius_m: float
+    projection: str
+    band: int
+    dtype: str
+    nodata: float | None
+    scale: float
+    offset: float
+    block_shape: tuple[int, int]
+
+    @property
+    def lat_south_deg(self) -> float:
+        """South edge, deg."""
+        return self.lat_north_deg - self.height * self.dlat_deg
+
+    @property
+    def lon_east_deg(self) -> float:
+        """East edge, deg (``lon_west_deg`` + the raster's longitude span)."""
+        return self.lon_west_deg + self.width * self.dlon_deg
+
+    @property
+    def pixel_m(self) -> float:
+        """North-south pixel size on the ground, m."""
+        return float(np.radians(self.dlat_deg) * self.radius_m)
+
+
+def _value(x) -> float:
+    """A PROJJSON number, plain or ``{"value": v, "unit": ...}`` (metres or degrees)."""
+    return float(x["value"] if isinstance(x, dict) else x)
+
+
+def _crs_sphere(crs) -> tuple[float, float, float, str]:
+    """``(a_m, b_m, prime_meridian_deg, angular_unit)`` of a CRS, from its PROJJSON."""
+    pj = crs.to_dict(projjson=True)
+    geo = pj.get("base_crs", pj)
+    datum = geo.get("datum") or geo.get("datum_ensemble") or {}
+    ell = datum.get("ellipsoid", {})
+    if "radius" in ell:
+        a = b = _value(ell["radius"])
+    elif "semi_major_axis" in ell:
+        a = _value(ell["semi_major_axis"])
+        if "semi_minor_axis" in ell:
+            b = _value(ell["semi_minor_axis"])
+        else:
+            inv_f = _value(ell.get("inverse_flattening", 0.0))
+            b = a * (1.0 - 1.0 / inv_f) if inv_f else a
+    else:
+        a = b = float("nan")
+    pm = _value(datum.get("prime_meridian", {}).get("longitude", 0.0))
+    axes = geo.get("coordinate_system", {}).get("axis", [])
+    unit = axes[0].get("unit", "degree") if axes else "degree"
+    unit_name = unit.get("name", "?") if isinstance(unit, dict) else str(unit)
+    return a, b, pm, unit_name
+
+
+def read_georef(path: str | os.PathLike, *, band: int = 1) -> RasterGeoref:
+    """Open a DEM or image GeoTIFF and check its georeference.
+
+    Accepted: a north-up (no rotation, columns west to east, rows north to south) raster in
+    geographic lon/lat degrees or ``+proj=eqc`` (any ``lat_ts``, ``lon_0``, false origin,
+    linear unit) on a sphere within :data:`RADIUS_TOLERANCE_M` of 1737.4 km, inside
+    latitudes [-90, 90] and at most 360 deg of longitude, with a numeric band.
+
+    Parameters
+    ----------
+    path : path-like
+        The raster file.
+    band : int
+        Band to read (1-based).
+
+    Returns
+    -------
+    RasterGeoref
+
+    Raises
+    ------
+    DataNotFoundError
+        The file does not exist.
+    ImageError
+        Not a readable raster, not georeferenced, rotated or flipped, not simple cylindrical,
+        not on the 1737.4 km sphere, outside the globe, no such band, or not numeric.
+    """
+    with _open(path) as ds:
+        name = ds.name
+        if ds.crs is None or ds.transform.is_identity:
+            raise ImageError(
+                f"{name} has no georeference (no CRS or no geotransform); a DEM must be a "
+                "GeoTIFF in simple cylindrical projection (geographic lon/lat, or +proj=eqc) "
+                "on the 1737.4 km lunar sphere"
+            )
+        t = ds.transform
+        if abs(t.b) > 0 or abs(t.d) > 0:
+            raise ImageError(f"{name} has a rotated geotransform; only north-up rasters are "
+                             "accepted (warp it with gdalwarp first)")
+        if not (t.a > 0 and t.e < 0):
+            raise ImageError(
+                f"{name} is flipped (pixel size {t.a:g} x {t.e:g}); only north-up rasters with "
+                "columns west to east and rows north to south are accepted"
+            )
+        if not (1 <= band <= ds.count):
+            raise ImageError(f"{name} has {ds.count} band(s); band {band} does not exist")
+        dtype = ds.dtypes[band - 1]
+        if np.dtype(dtype).kind not in "iuf":
+            raise ImageError(f"{name} band {band} is {dtype}; a DEM must be integer or float")
+        crs = ds.crs
+        a, b, pm, unit = _crs_sphere(crs)
+        params = crs.to_dict()
+        if not (np.isfinite(a) and np.isfinite(b)):
+            raise ImageError(f"{name}: its CRS {crs.to_string()!r} has no ellipsoid; "
+                             + _FIX_CRS)
+        if abs(a - b) > RADIUS_TOLERANCE_M:
+            raise ImageError(
+                f"{name} is on an ellipsoid (a = {a:.0f} m, b = {b:.0f} m), not a sphere; "
+                "only rasters on the 1737.4 km lunar sphere are accepted; " + _FIX_CRS
+            )
+        if abs(a - moon.RADIUS_M) > RADIUS_TOLERANCE_M:
+            what = " (an Earth ellipsoid: the lunar CRS was lost)" if a > 6.0e6 else ""
+            raise ImageError(
+                f"{name} is on a sphere of radius {a:.0f} m{what}; heights must be metres "
+                f"above the {moon.RADIUS_M:.0f} m lunar sphere; " + _FIX_CRS
+            )
+        if abs(pm) > 0:
+            raise ImageError(f"{name}: prime meridian at {pm} deg; only 0 is accepted")
+        if crs.is_geographic:
+            if unit not in ("degree", "deg"):
+                raise ImageError(f"{name}: geographic coordinates in {unit}; only degrees")
+            lon_west, lat_north, dlon, dlat = t.c, t.f, t.a, -t.e
+            kind = "longlat"
+        elif params.get("proj") == "eqc":
+            factor = float(crs.linear_units_factor[1])
+            lat_ts = float(params.get("lat_ts", 0.0))
+            kx = np.radians(1.0) * a * np.cos(np.radians(lat_ts))
+            ky = np.radians(1.0) * a
+            x0, y0 = float(params.get("x_0", 0.0)), float(params.get("y_0", 0.0))
+            lon_west = float(params.get("lon_0", 0.0)) + (t.c * factor - x0) / kx
+            lat_north = float(params.get("lat_0", 0.0)) + (t.f * factor - y0) / ky
+            dlon, dlat = t.a * factor / kx, -t.e * factor / ky
+            kind = "eqc"
+        else:
+            raise ImageError(
+                f"{name} is in projection {params.get('proj') or crs.to_string()!r}; only "
+                "simple cylindrical (equirectangular) rasters are accepted: geographic lon/lat "
+                "or +proj=eqc (reproject with e.g. gdalwarp -t_srs '+proj=longlat +R=1737400')"
+            )
+        eps = 1e-6
+        lat_south = lat_north - ds.height * dlat
+        if lat_north > 90.0 + eps or lat_south < -90.0 - eps:
+            raise ImageError(
+                f"{name} spans latitudes {lat_south:.6g}..{lat_north:.6g} deg, beyond [-90, 90]: "
+                "its geotransform or CRS is wrong (a projected raster tagged as geographic?)"
+            )
+        if ds.width * dlon > 360.0 + eps:
+            raise ImageError(
+                f"{name} spans {ds.width * dlon:.6g} deg of longitude, more than 360: its "
+                "geotransform or CRS is wrong"
+            )
+        scale = float(ds.scales[band - 1]) if ds.scales else 1.0
+        offset = float(ds.offsets[band - 1]) if ds.offsets else 0.0
+        units = (ds.units[band - 1] or "").strip().lower() if ds.units else ""
+        if units in ("km", "kilometre", "kilometres", "kilometer", "kilometers"):
+            scale, offset = scale * 1000.0, offset * 1000.0
+        elif units not in ("", "m", "metre", "metres", "meter", "meters"):
+            raise ImageError(f"{name} band {band} has unit {units!r}; heights must be in m or km")
+        nodata = ds.nodatavals[band - 1]
+        return RasterGeoref(
+            path=name, width=int(ds.width), height=int(ds.height),
+            lon_west_deg=float(lon_west), lat_north_deg=float(lat_north),
+            dlon_deg=float(dlon), dlat_deg=float(dlat), radius_m=float(a), projection=kind,
+            band=band, dtype=str(dtype), nodata=None if nodata is None else float(nodata),
+            scale=scale, offset=offset, block_shape=tuple(int(v) for v in ds.block_shapes[0]),
+        )
+
+
+class RasterReader:
+    """Windowed reads of one band of a checked raster, in metres, nodata as NaN.
+
+    The file is opened on the first read and kept open; a reader is thread-safe (one lock),
+    can be pickled (the open file is not; it is reopened in the new process) and reopens the
+    file after a fork.
+
+    Parameters
+    ----------
+    georef : RasterGeoref
+        From :func:`read_georef`.
+    """
+
+    def __init__(self, georef: RasterGeoref) -> None:
+        self.georef = georef
+        self._ds = None
+        self._pid = None
+        self._lock = threading.Lock()
+
+    def __getstate__(self) -> dict:
+        return {"georef": self.georef}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["georef"])
+
+    def read(self, row_off: int, col_off: int, height: int, width: int) -> np.ndarray:
+        """Rows ``[row_off, row_off + height)``, columns ``[col_off, col_off + width)``.
+
+        Returns
+        -------
+        numpy.ndarray of float32, shape (height, width)
+            Heights (stored value * scale + offset), NaN at nodata.
+        """
+        g = self.georef
+        with self._lock:
+            if self._ds is None or self._pid != os.getpid():
+                self._ds = _open(g.path)
+                self._pid = os.getpid()
+            raw = self._ds.read(g.band, window=Window(col_off, row_off, width, height))
+        out = raw.astype(np.float32)
+        if g.scale != 1.0 or g.offset != 0.0:
+            out = (out * np.float32(g.scale) + np.float32(g.offset)).astype(np.float32)
+        if g.nodata is not None:
+            if np.isnan(g.nodata):
+                pass  # already NaN
+            else:
+                out[raw == np.asarray(g.nodata).astype(raw.dtype)] = np.nan
+        return out
+
+    def close(self) -> None:
+        """Close the file (it is reopened by the next read)."""
+        with self._lock:
+            if self._ds is not None:
+                self._ds.close()
+                self._ds = None
+
+
+def write_dem_geotiff(
+    path: str | os.PathLike,
+    heights_m: np.ndarray,
+    *,
+    lat_max_deg: float,
+    lon_min_deg: float,
+    deg_per_px: float,
+    block_px: int = 256,
+    zstd_level: int = 19,
+    tags: dict[str, str] | None = None,
+) -> None:
+    """Write a north-up geographic DEM GeoTIFF on the 1737.4 km sphere (ZSTD + predictor).
+
+    Parameters
+    ----------
+    path : path-like
+        Output file.
+    heights_m : numpy.ndarray, shape (H, W), int16 or float32
+        Heights above the 1737.4 km sphere, m; row 0 north.
+    lat_max_deg, lon_min_deg : float
+        North and west edges of the raster (pixel-is-area), deg.
+    deg_per_px : float
+        Pixel size in latitude and longitude, deg.
+    block_px : int
+        Internal tile side, px (a multiple of 16).
+    zstd_level : int
+        ZSTD compression level (1-22).
+    tags : dict, optional
+        Extra dataset metadata.
+    """
+    a = np.asarray(heights_m)
+    if a.ndim != 2 or a.dtype.kind not in "iuf":
+        raise ImageError(f"heights must be a 2-D numeric array; got {a.dtype} {a.shape}")
+    predictor = 3 if a.dtype.kind == "f" else 2
+    transform = rasterio.transform.from_origin(lon_min_deg, lat_max_deg, deg_per_px, deg_per_px)
+    with rasterio.open(
+        os.fspath(path), "w", driver="GTiff", width=a.shape[1], height=a.shape[0], count=1,
+        dtype=a.dtype, crs=rasterio.crs.CRS.from_wkt(MOON_CRS_WKT), transform=transform,
+        tiled=True, blockxsize=block_px, blockysize=block_px, compress="zstd",
+        zstd_level=zstd_level, predictor=predictor,
+    ) as ds:
+        ds.write(a, 1)
+        ds.update_tags(AREA_OR_POINT="Area", UNITS="m", **(tags or {}))
