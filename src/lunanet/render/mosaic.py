@@ -26,7 +26,6 @@ import cv2
 import numpy as np
 import rasterio
 import rasterio.crs
-import rasterio.transform
 from rasterio.errors import NotGeoreferencedWarning
 from rasterio.windows import Window
 
@@ -42,6 +41,7 @@ __all__ = [
     "RasterReader",
     "mosaic_frame",
     "orthographic_crop",
+    "pixel_sha256",
     "raster_pixel_m",
     "read_georef",
     "read_projection",
@@ -537,15 +537,19 @@ def read_georef(path: str | os.PathLike, *, band: int = 1) -> RasterGeoref:
         if not (np.isfinite(a) and np.isfinite(b)):
             raise ImageError(f"{name}: its CRS {crs.to_string()!r} has no ellipsoid; "
                              + _FIX_CRS)
+        if a > 6.0e6:
+            raise ImageError(
+                f"{name} is georeferenced on an Earth ellipsoid (a = {a:.0f} m): the lunar CRS "
+                "was lost (heights must be metres above the 1737.4 km sphere); " + _FIX_CRS
+            )
         if abs(a - b) > RADIUS_TOLERANCE_M:
             raise ImageError(
                 f"{name} is on an ellipsoid (a = {a:.0f} m, b = {b:.0f} m), not a sphere; "
                 "only rasters on the 1737.4 km lunar sphere are accepted; " + _FIX_CRS
             )
         if abs(a - moon.RADIUS_M) > RADIUS_TOLERANCE_M:
-            what = " (an Earth ellipsoid: the lunar CRS was lost)" if a > 6.0e6 else ""
             raise ImageError(
-                f"{name} is on a sphere of radius {a:.0f} m{what}; heights must be metres "
+                f"{name} is on a sphere of radius {a:.0f} m; heights must be metres "
                 f"above the {moon.RADIUS_M:.0f} m lunar sphere; " + _FIX_CRS
             )
         if abs(pm) > 0:
@@ -638,7 +642,14 @@ class RasterReader:
             if self._ds is None or self._pid != os.getpid():
                 self._ds = _open(g.path)
                 self._pid = os.getpid()
-            raw = self._ds.read(g.band, window=Window(col_off, row_off, width, height))
+            try:
+                raw = self._ds.read(g.band, window=Window(col_off, row_off, width, height))
+            except rasterio.errors.RasterioIOError as exc:
+                raise ImageError(
+                    f"could not read rows {row_off}..{row_off + height - 1}, columns "
+                    f"{col_off}..{col_off + width - 1} of {g.path} ({exc}): the file is truncated "
+                    "or corrupt; replace it"
+                ) from exc
         out = raw.astype(np.float32)
         if g.scale != 1.0 or g.offset != 0.0:
             out = (out * np.float32(g.scale) + np.float32(g.offset)).astype(np.float32)
@@ -655,6 +666,20 @@ class RasterReader:
             if self._ds is not None:
                 self._ds.close()
                 self._ds = None
+
+
+def pixel_sha256(path: str | os.PathLike, *, band: int = 1) -> str:
+    """SHA-256 of a band's pixels (stored type, little-endian, row-major): a checksum of the
+    content that does not depend on the compression or GDAL version that wrote the file."""
+    import hashlib
+
+    with _open(path) as ds:
+        try:
+            a = ds.read(band)
+        except rasterio.errors.RasterioIOError as exc:
+            raise ImageError(f"{path} could not be read ({exc}): it is truncated or corrupt") \
+                from exc
+    return hashlib.sha256(a.astype(a.dtype.newbyteorder("<"), copy=False).tobytes()).hexdigest()
 
 
 def write_dem_geotiff(
@@ -691,7 +716,7 @@ def write_dem_geotiff(
     if a.ndim != 2 or a.dtype.kind not in "iuf":
         raise ImageError(f"heights must be a 2-D numeric array; got {a.dtype} {a.shape}")
     predictor = 3 if a.dtype.kind == "f" else 2
-    transform = rasterio.transform.from_origin(lon_min_deg, lat_max_deg, deg_per_px, deg_per_px)
+    transform = rasterio.Affine(deg_per_px, 0.0, lon_min_deg, 0.0, -deg_per_px, lat_max_deg)
     with rasterio.open(
         os.fspath(path), "w", driver="GTiff", width=a.shape[1], height=a.shape[0], count=1,
         dtype=a.dtype, crs=rasterio.crs.CRS.from_wkt(MOON_CRS_WKT), transform=transform,
