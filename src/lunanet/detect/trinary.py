@@ -72,7 +72,9 @@ circular histogram of those offsets is the anti-sun direction (the sun is the op
 **Brightness.** The thresholds of step 2 follow the image statistics, as in the papers; the
 Canny thresholds are absolute grey levels, as in a classic Canny. Following the LunaNet
 protocol the parameters are tuned once at standard brightness
-(``lunanet tune-trinary``, :mod:`lunanet.detect.trinary_tune`) and held fixed.
+(``lunanet tune-trinary``, :mod:`lunanet.detect.trinary_tune`) and held fixed. A second set,
+``"wac"`` (:data:`PARAM_SETS`), was tuned the same way on real WAC training-region tiles, for
+real imagery.
 
 References
 ----------
@@ -104,11 +106,13 @@ from lunanet.detect.base import image_to_float
 from lunanet.errors import ConfigError, ImageError
 
 __all__ = [
+    "PARAM_SETS",
     "CraterHypothesis",
     "TrinaryEdgeDetector",
     "TrinaryParams",
     "TrinaryResult",
     "estimate_sun_azimuth",
+    "named_params",
     "noise_sigma",
 ]
 
@@ -171,6 +175,39 @@ class TrinaryParams(BaseModel):
                 f"canny_high ({self.canny_high}) must be >= canny_low ({self.canny_low})"
             )
         return self
+
+
+#: Named parameter sets: what differs from the :class:`TrinaryParams` defaults.
+#:
+#: * ``"synthetic"``: the defaults, tuned on rendered training frames (``lunanet tune-trinary``);
+#:   what ``TrinaryEdgeDetector()`` and ``get_detector("trinary")`` use.
+#: * ``"wac"``: re-tuned on real LROC WAC tiles of the training region (50 W - 80 E, 48
+#:   native-scale 256 px tiles, brightness 1.0, sun estimated) by the same two-stage search
+#:   and CPU budget (:func:`lunanet.detect.trinary_tune.tune_wac`, every row in
+#:   ``benchmarks/results/trinary_tune_wac.json``): F1 0.523 there against 0.481 for the
+#:   synthetic set; three trinary segmentations (local 25 and 81 px, global) and looser
+#:   pairing and coverage tests. The default for real imagery in
+#:   :mod:`lunanet.detect.evaluate_real`.
+PARAM_SETS: dict[str, dict[str, object]] = {
+    "synthetic": {},
+    "wac": {
+        "local_windows_px": (25, 81, 0),
+        "canny_low": 25.0,
+        "canny_high": 75.0,
+        "pair_max_dist": 1.5,
+        "min_half_contrast": 0.5,
+        "min_coverage": 0.3,
+    },
+}
+
+
+def named_params(name: str) -> TrinaryParams:
+    """The parameter set ``name`` of :data:`PARAM_SETS` as :class:`TrinaryParams`."""
+    key = str(name).strip().lower()
+    if key not in PARAM_SETS:
+        raise ConfigError(f"unknown trinary parameter set {name!r}; accepted: "
+                          f"{', '.join(PARAM_SETS)}")
+    return TrinaryParams(**PARAM_SETS[key])
 
 
 @dataclass(frozen=True)
@@ -391,8 +428,9 @@ class TrinaryEdgeDetector:
 
     Parameters
     ----------
-    params : TrinaryParams, optional
-        All parameters (defaults: the tuned values).
+    params : TrinaryParams or str, optional
+        All parameters, or the name of a set of :data:`PARAM_SETS` (``"synthetic"``, the
+        default, or ``"wac"``, tuned on real WAC imagery).
     seed : int
         Seed of the RANSAC sampling; the same image gives the same detections.
     **overrides
@@ -403,12 +441,22 @@ class TrinaryEdgeDetector:
 
     name = "trinary"
 
-    def __init__(self, params: TrinaryParams | None = None, *, seed: int = 0, **overrides):
+    def __init__(self, params: TrinaryParams | str | None = None, *, seed: int = 0,
+                 **overrides):
+        self.params_name: str | None = None
+        if isinstance(params, str):
+            self.params_name = str(params).strip().lower()
+            params = named_params(params)
+        elif params is None:
+            self.params_name = "synthetic"
         try:
             base = params if params is not None else TrinaryParams()
             self.params = TrinaryParams(**{**base.model_dump(), **overrides}) if overrides else base
         except ValidationError as exc:
             raise ConfigError(f"invalid trinary detector parameter: {exc}") from None
+        if overrides:
+            self.params_name = None if self.params_name is None else \
+                f"{self.params_name}+overrides"
         self.seed = int(seed)
 
     def __repr__(self) -> str:

@@ -32,7 +32,17 @@ import numpy as np
 from lunanet.detect.evaluate import evaluate_detector, generate_frames, renderer_fingerprint
 from lunanet.detect.trinary import TrinaryEdgeDetector, TrinaryParams
 
-__all__ = ["CPU_BUDGET_MS", "STAGE1", "STAGE2", "TUNE_SEED", "run_grid", "tune"]
+__all__ = [
+    "CPU_BUDGET_MS",
+    "STAGE1",
+    "STAGE2",
+    "TUNE_SEED",
+    "WAC_STAGE1",
+    "WAC_TUNE_FRAMES",
+    "run_grid",
+    "tune",
+    "tune_wac",
+]
 
 TUNE_SEED = 20240501
 """Seed of the tuning frames (region "train")."""
@@ -86,8 +96,13 @@ def run_grid(
     base: dict[str, Any] | None = None,
     stage: int = 1,
     progress: bool = False,
+    evaluate: Any = None,
 ) -> list[dict[str, Any]]:
     """Score every configuration of ``grid`` (merged into ``base``) on ``frames``.
+
+    ``evaluate(detector, frames)`` scores one configuration (default: the simulated frames'
+    :func:`~lunanet.detect.evaluate.evaluate_detector` with the sun given); it returns an
+    object with ``score``, ``ms_per_frame`` and ``cpu_ms_per_frame``.
 
     Returns one row per configuration: ``stage``, ``params`` (full parameter dict) and the
     scores ``precision``, ``recall``, ``f1``, ``n_detections``, ``ms_per_frame``.
@@ -102,7 +117,8 @@ def run_grid(
     for values in combos:
         params = _to_params(dict(zip(keys, values, strict=True)), base)
         det = TrinaryEdgeDetector(TrinaryParams(**params))
-        ev = evaluate_detector(det, frames, give_sun=True)
+        ev = (evaluate_detector(det, frames, give_sun=True) if evaluate is None
+              else evaluate(det, frames))
         s = ev.score
         rows.append(
             {
@@ -166,6 +182,93 @@ def tune(
         "brightness": float(brightness),
         "region": "train",
         "renderer": renderer,
+        "stage1_grid": {k: [list(v) if isinstance(v, tuple) else v for v in vs]
+                        for k, vs in g1.items()},
+        "stage2_grid": {k: [list(v) if isinstance(v, tuple) else v for v in vs]
+                        for k, vs in g2.items()},
+        "n_configurations": len(rows) + len(rows2),
+        "max_cpu_ms_per_frame": max_cpu_ms,
+        "rows": rows + rows2,
+        "best": best,
+        "best_params": best["params"],
+        "defaults": defaults,
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+# -- re-tune on real imagery: LROC WAC training-region tiles -------------------------------------
+
+WAC_STAGE1: dict[str, list[Any]] = {
+    "k": [1.0, 1.2, 1.5, 1.8],
+    "smooth_sigma_px": [0.5, 0.7, 1.0],
+    "local_windows_px": [(0,), (41,), (41, 0), (25, 81, 0)],
+    "canny": [(10.0, 30.0), (15.0, 45.0), (25.0, 75.0), (40.0, 100.0)],
+}
+"""Stage 1 on WAC tiles: :data:`STAGE1` with a lower trinary threshold and two lower Canny
+pairs (the WAC tiles have about half the contrast of the rendered frames: median grey-level
+std 16.8 on the 48 tuning tiles against 29.9 on 12 rendered training frames), the highest pair
+dropped: 4 x 3 x 4 x 4 = 192 configurations."""
+
+WAC_TUNE_FRAMES = 48
+"""Tuning tiles drawn in the WAC training region."""
+
+
+def _evaluate_real(det: Any, frames: Sequence[Any]) -> Any:
+    from lunanet.detect.evaluate_real import evaluate_frames
+
+    return evaluate_frames(det, frames, brightness=1.0)
+
+
+def tune_wac(
+    n_frames: int = WAC_TUNE_FRAMES,
+    seed: int = TUNE_SEED,
+    *,
+    catalog: Any = None,
+    real_dir: Any = None,
+    stage1: dict[str, list[Any]] | None = None,
+    stage2: dict[str, list[Any]] | None = None,
+    max_cpu_ms: float | None = CPU_BUDGET_MS,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """The same two-stage search on real imagery: WAC training-region tiles, brightness 1.0.
+
+    Frames: ``n_frames`` orthographic 256x256 tiles at the native 1,895 m/px, centres drawn by
+    :func:`lunanet.render.imagery.sample_wac_centres` in the **train** region (50 W - 80 E;
+    no tile overlaps 75-105 E or 150-180 E), seed ``seed``; catalog rims as truth; the sun
+    direction is not given (the detector estimates it, as on every real image). Objective,
+    CPU budget and stage 2 as :func:`tune`; stage 1 is :data:`WAC_STAGE1`. Nothing here
+    reads the validation or test regions.
+
+    Returns the JSON-ready search record (keys as :func:`tune`, ``region`` = ``"wac-train"``,
+    plus ``centres``: the tiles' ``(lat, lon)``).
+    """
+    from lunanet.render.imagery import WAC_GSD_M, sample_wac_centres, wac_frame
+
+    if catalog is None:
+        from lunanet.catalog import load_catalog
+
+        catalog = load_catalog()
+    t0 = time.perf_counter()
+    g1 = WAC_STAGE1 if stage1 is None else stage1
+    g2 = STAGE2 if stage2 is None else stage2
+    centres = sample_wac_centres("train", int(n_frames), int(seed),
+                                 gsd_range_m=(WAC_GSD_M, WAC_GSD_M))
+    frames = [wac_frame("train", lat, lon, catalog=catalog, gsd_m=gsd, real_dir=real_dir)
+              for lat, lon, gsd in centres]
+    rows = run_grid(frames, g1, stage=1, progress=progress, evaluate=_evaluate_real)
+    best1 = _best(rows, max_cpu_ms)
+    rows2 = (run_grid(frames, g2, base=best1["params"], stage=2, progress=progress,
+                      evaluate=_evaluate_real) if g2 else [])
+    best = _best(rows + rows2, max_cpu_ms)
+    defaults = run_grid(frames, {}, base=TrinaryParams().model_dump(), stage=0,
+                        evaluate=_evaluate_real)[0]
+    return {
+        "frames": int(n_frames),
+        "seed": int(seed),
+        "brightness": 1.0,
+        "region": "wac-train",
+        "gsd_m": WAC_GSD_M,
+        "centres": [[float(a), float(b)] for a, b, _ in centres],
         "stage1_grid": {k: [list(v) if isinstance(v, tuple) else v for v in vs]
                         for k, vs in g1.items()},
         "stage2_grid": {k: [list(v) if isinstance(v, tuple) else v for v in vs]

@@ -104,7 +104,8 @@ def find_real_dir(real_dir: str | os.PathLike | None = None) -> Path:
     Raises
     ------
     DataNotFoundError
-        Neither names an existing folder.
+        Neither names an existing folder (an explicit path that is not a folder is an error
+        at once: the environment is not consulted behind a mistyped option).
     """
     looked: list[str] = []
     for how, cand in (("explicit path", real_dir), (ENV_REAL_DIR, os.environ.get(ENV_REAL_DIR))):
@@ -115,6 +116,8 @@ def find_real_dir(real_dir: str | os.PathLike | None = None) -> Path:
         if p.is_dir():
             return p
         looked.append(f"{how}: {p} is not a folder")
+        if how == "explicit path":
+            break
     raise DataNotFoundError(
         "real imagery not found (" + "; ".join(looked) + "). Point --real-dir or "
         f"{ENV_REAL_DIR} at the folder holding {_WAC_DIR}/ and nac_craters/ "
@@ -312,10 +315,12 @@ def tile_centres(
         dlon = step_deg / np.cos(np.radians(lat))
         mid = 0.5 * (lon_min + lon_max)
         k_max = int(np.ceil(0.5 * min(lon_max - lon_min, 360.0) / dlon)) + 1
-        for k in range(-k_max, k_max + 1):
+        ks = range(-k_max, k_max + 1)
+        if lon_max - lon_min >= 360.0:  # a global box: one turn, no near-duplicate at the seam
+            k0 = int(np.ceil(-180.0 / dlon))
+            ks = range(k0, k0 + int(np.floor(360.0 / dlon)))
+        for k in ks:
             lon = mid + k * dlon
-            if lon_max - lon_min >= 360.0 and abs(k * dlon) > 180.0 - 0.5 * dlon:
-                continue  # a global box: one turn only
             grid = OrthoGrid(float(lat), float(lon), size_px, gsd_m)
             if not _inside_bounds(grid, lon_min, lon_max, lat_min, lat_max):
                 continue
