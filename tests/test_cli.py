@@ -57,3 +57,66 @@ def test_errors_are_one_line_and_nonzero(tmp_path):
 def test_version(capsys):
     assert main(["--version"]) == 0
     assert capsys.readouterr().out.startswith("lunanet ")
+
+
+# -- the world switch --------------------------------------------------------------------------
+
+
+def test_render_real_world_copernicus_at_the_centre(tmp_path, monkeypatch):
+    """Copernicus from 300 km over the shipped DEM region: the catalog ring at the centre."""
+    import cv2
+    import numpy as np
+
+    monkeypatch.delenv("LUNANET_DEM_DIR", raising=False)
+    out, mask, js = tmp_path / "f.png", tmp_path / "m.png", tmp_path / "f.json"
+    assert main(["render", "--world", "real", "--lat", "9.62", "--lon", "-20.08", "--alt-km",
+                 "300", "--sun-el", "20", "--sun-az", "90", "--out", str(out), "--mask",
+                 str(mask), "--mask-source", "catalog", "--json", str(js), "--quiet"]) == 0
+    data = json.loads(js.read_text())
+    assert data["world"] == "real" and data["visible_catalog_craters"] > 0
+    assert data["terrain"]["source"] == "shipped region" and data["terrain"]["files"]
+    for key in ("width", "height", "visible_catalog_craters", "render_ms"):
+        assert key in data
+    # Copernicus (D = 93 km) at 300 km with a 70 deg, 256 px camera: about 1.65 km per pixel,
+    # so its catalog ring is a circle of ~28 px radius around the image centre.
+    m = cv2.imread(str(mask), cv2.IMREAD_UNCHANGED) > 0
+    yy, xx = np.nonzero(m)
+    r = np.hypot(xx - 127.5, yy - 127.5)
+    ring = (r > 22) & (r < 34)
+    assert ring.sum() > 100
+    assert abs(xx[ring].mean() - 127.5) < 3 and abs(yy[ring].mean() - 127.5) < 3
+
+
+def test_world_errors_are_one_line_exit_2(tmp_path, capsys, monkeypatch):
+    monkeypatch.delenv("LUNANET_DEM_DIR", raising=False)
+    png = str(tmp_path / "x.png")
+    assert main(["render", "--world", "mars", "--lat", "0", "--lon", "0", "--out", png]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and err.count("\n") == 1 and "real, synthetic" in err
+    # Far outside the shipped region (lat -14..18, lon -30..2): a clear refusal, no image.
+    assert main(["render", "--world", "real", "--lat", "40", "--lon", "100", "--out", png]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "does not cover" in err and "--world synthetic" in err
+    assert not (tmp_path / "x.png").exists()
+    assert main(["navigate", "--world", "marsh", "--detector", "truth", "--frames", "2",
+                 "--quiet"]) == 2
+    assert "marsh" in capsys.readouterr().err
+    assert main(["evaluate-detector", "--detector", "trinary", "--frames", "1", "--world",
+                 "real", "--quiet"]) == 2  # the held-out longitudes are not in the region
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "held_out" in err
+
+
+def test_navigate_json_names_the_world(tmp_path, monkeypatch):
+    monkeypatch.delenv("LUNANET_DEM_DIR", raising=False)
+    js = tmp_path / "n.json"
+    base = ["navigate", "--detector", "truth", "--frames", "3", "--seed", "2", "--json",
+            str(js), "--quiet"]
+    assert main(base + ["--world", "synthetic"]) == 0
+    syn = json.loads(js.read_text())
+    assert syn["world"] == "synthetic" and "terrain" not in syn
+    assert "final_position_error_m" in syn and "nees_mean" in syn
+    assert main(base) == 0  # default: the real world
+    real = json.loads(js.read_text())
+    assert real["world"] == "real" and real["terrain"]["source"] == "shipped region"
+    assert real["final_position_error_m"] != syn["final_position_error_m"]

@@ -72,3 +72,64 @@ def test_bad_input():
         orbit.propagate(np.array([2e6, 0, 0]), np.array([0, 1e3, 0]), dt=0)
     with pytest.raises(GeometryError, match="hits the Moon"):
         orbit.propagate(np.array([1.75e6, 0, 0]), np.array([-500.0, 0, 0]), n_frames=120)
+
+
+# -- coverage-limited sampling (the real world's DEM) -----------------------------------------
+
+SMALL = [(-14.0, 18.0, -30.0, 2.0)]  # the region shipped with the package
+FULL = [(-50.0, 50.0, lo, lo + 90.0) for lo in (-180.0, -90.0, 0.0, 90.0)]  # four band files
+
+
+def test_sampler_without_coverage_draws_what_it_drew_before():
+    # Pinned from the sampler before coverage existed: synthetic-world trajectories unchanged.
+    ic = orbit.sample_initial_conditions(5)
+    assert (ic.alt_km, ic.inclination, ic.raan, ic.arg_latitude) == (
+        112.20011694981521, 0.9072918643776061, 3.237885993554064, 1.7957430321414596)
+
+
+@pytest.mark.parametrize("boxes,duration,margin", [(SMALL, 97.5, 4.0), (FULL, 297.5, 4.0)])
+def test_sampler_keeps_propagated_ground_track_inside_coverage(boxes, duration, margin):
+    n = int(duration / 2.5) + 1
+    seen_lon = []
+    for seed in range(12):
+        ic = orbit.sample_initial_conditions(seed, coverage=boxes, margin_deg=margin,
+                                             duration_s=duration)
+        assert ic == orbit.sample_initial_conditions(seed, coverage=boxes, margin_deg=margin,
+                                                     duration_s=duration)
+        assert 80 <= ic.alt_km <= 120
+        r, v = orbit.circular_orbit_state(ic)
+        tr = orbit.propagate(r, v, n_frames=n, dt=2.5)
+        lat, lon, _ = moon.vector_to_latlon(tr.position)
+        lat, lon = np.degrees(lat), np.degrees(lon)
+        # The J2 trajectory stays within 0.01 deg of the two-body track the sampler checks.
+        assert np.all(orbit.inside_coverage(lat, lon, boxes, margin_deg=margin - 0.01))
+        tl, tn = orbit.ground_track_latlon(ic, duration, n)
+        assert np.max(np.abs(tl - lat)) < 0.01
+        assert np.max(np.abs((tn - lon + 180) % 360 - 180)) < 0.01
+        seen_lon.append(lon[0])
+    if boxes is FULL:  # the whole band is used, not one corner of it
+        assert np.ptp(seen_lon) > 180
+
+
+def test_sampler_says_when_the_track_cannot_fit():
+    with pytest.raises(GeometryError, match="terrain coverage"):
+        orbit.sample_initial_conditions(0, coverage=SMALL, margin_deg=4.0, duration_s=1000.0)
+    with pytest.raises(GeometryError, match="coverage"):
+        orbit.sample_initial_conditions(0, coverage=[(10.0, 5.0, 0.0, 1.0)])
+    with pytest.raises(GeometryError, match="margin"):
+        orbit.sample_initial_conditions(0, coverage=SMALL, margin_deg=-1.0)
+
+
+def test_inside_coverage_margins_seams_and_antimeridian():
+    # A disc straddling the seam of two adjacent files is covered; one over an edge is not.
+    assert orbit.inside_coverage(0.0, 0.0, FULL, margin_deg=5.0)
+    assert not orbit.inside_coverage(46.0, 0.0, FULL, margin_deg=5.0)
+    assert orbit.inside_coverage(44.9, 0.0, FULL, margin_deg=5.0)
+    # The disc's east-west reach grows with latitude: 5 deg of arc at 60 N is 10 deg of lon.
+    box = [(50.0, 70.0, 0.0, 30.0)]
+    assert orbit.inside_coverage(60.0, 10.5, box, margin_deg=5.0)
+    assert not orbit.inside_coverage(60.0, 9.0, box, margin_deg=5.0)
+    # A box across the antimeridian (lon_max > 180), longitudes in any wrapping.
+    wrap = [(-10.0, 10.0, 170.0, 190.0)]
+    got = orbit.inside_coverage([0.0, 0.0, 0.0, 0.0], [175.0, -175.0, 185.0, 160.0], wrap)
+    assert got.tolist() == [True, True, True, False]

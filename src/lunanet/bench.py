@@ -241,8 +241,11 @@ class Scene:
         return len(self.images)
 
 
-def make_scene(n_frames: int, *, seed: int = 0) -> Scene:
+def make_scene(n_frames: int, *, seed: int = 0, world: str = "synthetic") -> Scene:
     """Render ``n_frames`` frames of the default scenario's trajectory ``seed``.
+
+    ``world`` is the scenario's world kind: ``"synthetic"`` (the default here, what the
+    published budgets were measured on) or ``"real"`` (GLD100 terrain, the track on the DEM).
 
     The trajectory, sun, world and sensor seeds are those :func:`lunanet.sim.trial.run_trial`
     uses for the same seed, so the navigation step is timed on the frames a trial flies.
@@ -255,7 +258,7 @@ def make_scene(n_frames: int, *, seed: int = 0) -> Scene:
 
     if int(n_frames) != n_frames or n_frames < 2:
         raise ConfigError(f"a scene needs a whole number >= 2 of frames; got {n_frames}")
-    setup = TrajectorySetup(ScenarioConfig(frames=int(n_frames)), int(seed))
+    setup = TrajectorySetup(ScenarioConfig(frames=int(n_frames), world=world), int(seed))
     images, masks, truths, az, seeds = [], [], [], [], []
     for k, pose in enumerate(setup.poses):
         rs = setup.render_seed(k)
@@ -765,6 +768,7 @@ def _judge(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
 def run_benchmarks(
     *, threads: Sequence[int] = (1, 2), quick: bool = False, seed: int = 0,
     weights: str | os.PathLike | None = None, progress: bool = False,
+    world: str = "synthetic",
 ) -> dict[str, Any]:
     """Run the whole suite and judge the budgets.
 
@@ -785,6 +789,8 @@ def run_benchmarks(
         shape, not on its training.
     progress : bool
         Show a progress bar of the stages.
+    world : {"synthetic", "real"}
+        World of the scene (:func:`make_scene`); recorded as ``world`` (and ``terrain``).
 
     Returns
     -------
@@ -802,6 +808,7 @@ def run_benchmarks(
     import torch  # noqa: F401 - imported first so pinned_threads pins it
 
     from lunanet.catalog import load_catalog
+    from lunanet.coverage import world_info
     from lunanet.detect import get_detector
 
     ths = _check_threads(threads)
@@ -826,7 +833,8 @@ def run_benchmarks(
                            "threads": list(ths)}
     try:
         with pinned_threads(1) as t1:
-            scene = make_scene(max(plan.scene_frames, nav_frames), seed=seed)
+            scene = make_scene(max(plan.scene_frames, nav_frames), seed=seed, world=world)
+            res.update(world_info(scene.setup.world))
             tick("scene")
             cat = load_catalog()
             res["catalog_query_ms"] = {**catalog_query(catalog=cat, seed=seed, **plan.catalog),

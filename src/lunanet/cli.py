@@ -31,6 +31,11 @@ app.add_typer(catalog_app, name="catalog")
 JsonOpt = typer.Option(None, "--json", help="Write machine-readable results to this file.")
 QuietOpt = typer.Option(False, "--quiet", help="No progress bar and no table.")
 DataDirOpt = typer.Option(None, "--data-dir", help="Folder holding the catalog CSV files.")
+WorldOpt = typer.Option("real", "--world", help="real (GLD100 terrain: the DEM must cover "
+                        "the place) or synthetic (catalog craters perturbed, fast).")
+DemDirOpt = typer.Option(None, "--dem-dir", help="Real world: DEM GeoTIFF or folder "
+                         "(default: $LUNANET_DEM_DIR, the user cache, the region shipped in "
+                         "the package).")
 
 
 def write_json(path: Path | None, payload: dict[str, Any]) -> None:
@@ -181,6 +186,23 @@ def train_cmd(
     calibrate_frames: int | None = typer.Option(None, "--calibrate-frames", help="With "
                                                 "--calibrate: validation frames to use "
                                                 "(default: all)."),
+    world: str = typer.Option("synthetic", "--world", help="World of the rendered frames: "
+                              "synthetic (default: what the shipped weights were trained on) "
+                              "or real (GLD100 terrain; frames kept on the DEM and off the "
+                              "test longitudes)."),
+    dem_dir: Path | None = DemDirOpt,
+    crop_px: int = typer.Option(128, "--crop-px", help="Side of the training crops, px "
+                                "(a multiple of 8)."),
+    augment: bool = typer.Option(False, "--augment", help="Photometric augmentation (gamma, "
+                                 "contrast, blur, noise, hot pixels) of the training crops."),
+    wac_frames: int = typer.Option(0, "--wac-frames", help="Real LROC WAC frames of the "
+                                   "train region (50W-75E) to add, with catalog ring masks."),
+    wac_val_frames: int = typer.Option(0, "--wac-val-frames", help="WAC validation-region "
+                                       "frames (80W-50W) to validate and calibrate on."),
+    extra_dataset: list[Path] = typer.Option([], "--extra-dataset", help="Another cached "
+                                             "data set (.npz) to train on; repeatable."),
+    real_dir: Path | None = typer.Option(None, "--real-dir", help="Folder of the real data "
+                                         "set (default: $LUNANET_REAL_DIR)."),
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
@@ -206,11 +228,15 @@ def train_cmd(
         return
     cfg = tr.TrainConfig(
         out_dir=str(out),
-        dataset=tr.DatasetConfig(n_frames=frames, seed=seed),
+        dataset=tr.DatasetConfig(n_frames=frames, seed=seed, world=_world_kind(world),
+                                 dem_dir=None if dem_dir is None else str(dem_dir)),
         width=width, steps=steps, batch_size=batch_size, lr=lr, val_every=val_every,
         checkpoint_every_s=checkpoint_every_s, threads=threads, seed=seed, synthetic=synthetic,
         warmup_steps=warmup_steps, pos_weight=pos_weight,
         init_from=None if init_from is None else str(init_from),
+        crop_px=crop_px, augment=augment, wac_frames=wac_frames, wac_val_frames=wac_val_frames,
+        extra_datasets=tuple(str(p) for p in extra_dataset),
+        real_dir=None if real_dir is None else str(real_dir),
     )
     result = tr.train(cfg, resume=resume, progress=not quiet, max_minutes=max_minutes)
     payload = result.to_dict()
@@ -243,21 +269,63 @@ def evaluate_detector_cmd(
     alt_km_max: float = typer.Option(120.0, "--alt-km-max", help="Highest altitude, km."),
     estimate_sun: bool = typer.Option(False, "--estimate-sun", help="Do not give detectors "
                                       "the true sun azimuth; they estimate it."),
+    world: str = WorldOpt,
+    images: str | None = typer.Option(None, "--images", help="Score on real images instead: "
+                                      "wac-test, wac-val, wac-train, nac-test, nac-train, or a "
+                                      "folder of GeoTIFFs (--frames, --seed, --region, --alt-km-* "
+                                      "then do not apply)."),
+    real_dir: Path | None = typer.Option(None, "--real-dir", help="Folder of the real data "
+                                         "(wac_mosaic_1900m/, nac_craters/); default "
+                                         "$LUNANET_REAL_DIR."),
+    stride: int = typer.Option(128, "--stride", help="With --images: spacing of the 256 px "
+                               "tiles, px."),
+    overlay: Path | None = typer.Option(None, "--overlay", help="With --images: write a PNG "
+                                        "sheet of the best and worst tiles."),
+    weights: Path | None = typer.Option(None, "--weights", help="LunaNet weights file "
+                                        "(default: the shipped ones)."),
+    trinary_params: str | None = typer.Option(None, "--trinary-params", help="Trinary "
+                                              "parameter set: synthetic (default on simulated "
+                                              "frames) or wac (default with --images)."),
+    data_dir: Path | None = DataDirOpt,
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
-    """Detection quality (precision, recall, F1, errors, speed) on fresh simulated frames."""
+    """Detection quality (precision, recall, F1, errors, speed) on fresh simulated frames,
+    or with --images on real LROC images against catalog or label truth."""
+    keys = ["detector", "precision", "recall", "f1", "center_error_px", "radius_error_frac",
+            "ms_per_frame", "n_detections", "n_true_positives", "n_eligible", "n_eligible_found"]
+    if images is not None:
+        from lunanet.catalog import load_catalog
+        from lunanet.detect.evaluate_real import evaluate_on_images
+
+        catalog = None if images.startswith("nac-") else load_catalog(data_dir)
+        result = evaluate_on_images(detector, images, brightness=brightness, real_dir=real_dir,
+                                    catalog=catalog, stride_px=stride, overlay=overlay,
+                                    weights=weights, trinary_params=trinary_params,
+                                    progress=not quiet)
+        payload = result.to_dict()
+        write_json(json_path, payload)
+        rows = [(k, "-" if payload[k] is None else payload[k])
+                for k in ["images", "n_tiles", "brightness", *keys]]
+        rows += [(f"recall r {b['r_min_px']:g}-{b['r_max_px'] or float('inf'):g} px",
+                  "-" if b["recall"] is None else f"{b['recall']:.3f} of {b['n_eligible']}")
+                 for b in payload["recall_by_radius"]]
+        print_table(rows, quiet)
+        return
     from lunanet.detect.evaluate import evaluate
 
-    result = evaluate(detector, frames, seed, brightness, region=region,
+    det: Any = detector
+    if weights is not None or trinary_params is not None:
+        from lunanet.detect.evaluate_real import build_detector
+
+        det = build_detector(detector, weights=weights, trinary_params=trinary_params,
+                             real_images=False)
+    result = evaluate(det, frames, seed, brightness, region=region,
                       alt_km_range=(alt_km_min, alt_km_max), give_sun=not estimate_sun,
-                      progress=not quiet)
+                      progress=not quiet, world=world)
     payload = result.to_dict()
     write_json(json_path, payload)
-    print_table([(k, "-" if payload[k] is None else payload[k]) for k in (
-        "detector", "precision", "recall", "f1", "center_error_px", "radius_error_frac",
-        "ms_per_frame", "n_detections", "n_true_positives", "n_eligible", "n_eligible_found",
-    )], quiet)
+    print_table([(k, "-" if payload[k] is None else payload[k]) for k in keys], quiet)
 
 
 @app.command("tune-trinary")
@@ -294,11 +362,32 @@ def _csv(text: str | None, cast: type, option: str) -> tuple | None:
                            f"got {text!r}") from None
 
 
+def _world_kind(world: str) -> str:
+    """The ``--world`` value, checked: ``real`` or ``synthetic``."""
+    from lunanet.world import WORLD_KINDS
+
+    kind = world.strip().lower()
+    if kind not in WORLD_KINDS:
+        raise LunaNetError(f"--world takes one of {', '.join(WORLD_KINDS)}; got {world!r}")
+    return kind
+
+
+def _world_rows(info: dict[str, Any]) -> list[tuple[str, Any]]:
+    """Table rows naming the world and, for the real one, its DEM."""
+    rows: list[tuple[str, Any]] = [("world", info["world"])]
+    if "terrain" in info:
+        t = info["terrain"]
+        rows.append(("terrain", f"{t['source']}: {', '.join(t['files'])}"))
+    return rows
+
+
 def _montecarlo_and_report(cfg: Any, out: Path, workers: int | None, scheduler: str | None,
                            json_path: Path | None, quiet: bool) -> None:
     from lunanet.report import write_report
     from lunanet.sim.montecarlo import default_workers, run_montecarlo
+    from lunanet.sim.trial import trial_world_info
 
+    world = trial_world_info(cfg)  # finds the DEM (or says where it looked) before any trial
     try:
         run = run_montecarlo(cfg, out, workers=workers or default_workers(),
                              scheduler=scheduler, progress=not quiet)
@@ -309,11 +398,13 @@ def _montecarlo_and_report(cfg: Any, out: Path, workers: int | None, scheduler: 
     report = write_report(out, config=cfg, trials=run.trials)
     payload = {**report.summary, "out_dir": str(out), "report": str(report.html_path),
                "trials_run": run.ran, "trials_resumed": run.resumed,
-               "trials_rerun_damaged": len(run.rerun), "wall_s": run.wall_s}
+               "trials_rerun_damaged": len(run.rerun), "wall_s": run.wall_s, **world}
     write_json(json_path, payload)
     if not quiet:
         typer.echo(report.tables[-1].to_text())
         typer.echo(f"\n{run.ran} trials run, {run.resumed} resumed, in {run.wall_s:.1f} s")
+        for k, v in _world_rows(world):
+            typer.echo(f"{k}: {v}")
         typer.echo(f"report:  {report.html_path}")
         typer.echo(f"summary: {report.summary_path}")
 
@@ -339,6 +430,10 @@ def montecarlo_cmd(
                                        "(default: one per core; 1: in this process)."),
     scheduler: str | None = typer.Option(None, "--scheduler", help="dask.distributed scheduler "
                                          "address (tcp://host:8786): run the trials there."),
+    world: str | None = typer.Option(None, "--world", help="real (GLD100 terrain, ground "
+                                     "tracks kept on the DEM) or synthetic; default: the "
+                                     "config's world, else real."),
+    dem_dir: Path | None = DemDirOpt,
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
@@ -348,7 +443,8 @@ def montecarlo_cmd(
     cfg = load_config(config, trajectories=trajectories, frames=frames,
                       detectors=_csv(detectors, str, "--detectors"),
                       brightness=_csv(brightness, float, "--brightness"), seed=seed, init=init,
-                      other_brightness_trajectories=other_brightness_trajectories)
+                      other_brightness_trajectories=other_brightness_trajectories,
+                      world=None if world is None else _world_kind(world), dem_dir=dem_dir)
     _montecarlo_and_report(cfg, out, workers, scheduler, json_path, quiet)
 
 
@@ -357,18 +453,24 @@ def demo_cmd(
     out: Path = typer.Option(Path("lunanet-demo"), "--out", help="Run folder of the demo."),
     workers: int | None = typer.Option(None, "--workers", help="Local worker processes "
                                        "(default: one per core)."),
+    world: str = typer.Option("real", "--world", help="real (default: GLD100 terrain; with no "
+                              "DEM set up, the region shipped in the package) or synthetic."),
+    dem_dir: Path | None = DemDirOpt,
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
     """A small version of the experiment (3 trajectories x 40 frames), with its report."""
     from lunanet.sim.montecarlo import demo_config
+    from lunanet.sim.trial import trial_world_info
 
-    cfg = demo_config()
+    cfg = demo_config(world=_world_kind(world), dem_dir=dem_dir)
     if not quiet:
         n = cfg.trajectories * len(cfg.detectors) * len(cfg.brightness)
+        where = ", ".join(f"{k} {v}" for k, v in _world_rows(trial_world_info(cfg)))
         typer.echo(f"LunaNet demo: {cfg.trajectories} trajectories x {cfg.frames} frames, "
                    f"detectors {', '.join(cfg.detectors)}, brightness "
-                   f"{', '.join(f'{b:g}' for b in cfg.brightness)} ({n} trials) -> {out}")
+                   f"{', '.join(f'{b:g}' for b in cfg.brightness)} ({n} trials), {where} "
+                   f"-> {out}")
     _montecarlo_and_report(cfg, out, workers, None, json_path, quiet)
 
 
@@ -394,12 +496,15 @@ def evaluate_matcher_cmd(
                                                "detector: share of injected false rims."),
     truth_drop_fraction: float = typer.Option(0.0, "--truth-drop-fraction", help="truth "
                                               "detector: share of true rims dropped."),
+    world: str = WorldOpt,
+    dem_dir: Path | None = DemDirOpt,
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
     """Crater identification quality (correct and false match rates) on simulated frames."""
     from lunanet.match import MatchConfig
     from lunanet.sim.evaluate_matcher import evaluate_matcher
+    from lunanet.world import make_world
 
     config = None if detection_sigma_px is None else MatchConfig(
         detection_sigma_px=detection_sigma_px)
@@ -408,14 +513,14 @@ def evaluate_matcher_cmd(
         brightness=brightness, source=source, region=region, config=config,
         calibrate_frames=calibrate_frames, truth_noise_px=truth_noise_px,
         truth_false_fraction=truth_false_fraction, truth_drop_fraction=truth_drop_fraction,
-        progress=not quiet,
+        progress=not quiet, world=make_world(_world_kind(world), dem_dir=dem_dir),
     )
     write_json(json_path, payload)
     print_table([(k, "-" if payload[k] is None else payload[k]) for k in (
         "detector", "frame_source", "pose_error_m", "correct_match_rate", "false_match_rate",
         "wrong_identity_rate", "matches_per_frame", "n_true_matches", "n_accepted", "n_correct",
         "n_false", "match_ms_median",
-    )], quiet)
+    )] + _world_rows(payload), quiet)
 
 
 @app.command("navigate")
@@ -427,23 +532,29 @@ def navigate_cmd(
     brightness: float = typer.Option(1.0, "--brightness", help="Image brightness scale."),
     config: Path | None = typer.Option(None, "--config", help="Scenario TOML."),
     plot: Path | None = typer.Option(None, "--plot", help="Write the error plot to this PNG."),
+    world: str | None = typer.Option(None, "--world", help="real (GLD100 terrain, the ground "
+                                     "track kept on the DEM) or synthetic; default: the "
+                                     "config's world, else real."),
+    dem_dir: Path | None = DemDirOpt,
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
     """Fly one trajectory closed-loop: render, detect, match, EKF; errors against truth."""
     from lunanet.sim.scenario import load_config
-    from lunanet.sim.trial import run_trial
+    from lunanet.sim.trial import run_trial, trial_world_info
 
     cfg = load_config(config, frames=frames, init=init, detectors=(detector,),
-                      brightness=(brightness,))
+                      brightness=(brightness,),
+                      world=None if world is None else _world_kind(world), dem_dir=dem_dir)
+    info = trial_world_info(cfg)
     result = run_trial(cfg, detector, brightness, seed, progress=not quiet)
     if plot is not None:
         from lunanet.report.plots import plot_trial
 
         plot_trial(result, plot)
-    payload = result.summary()
+    payload = {**result.summary(), **info}
     write_json(json_path, payload)
-    print_table([(k, v) for k, v in payload.items()], quiet)
+    print_table([(k, v) for k, v in result.summary().items()] + _world_rows(info), quiet)
 
 
 @app.command("render")
@@ -463,17 +574,27 @@ def render_cmd(
                                   "clockwise from north (90: east)."),
     mask_width: int = typer.Option(1, "--mask-width", help="Ring width, px."),
     mask_source: str = typer.Option("all", "--mask-source", help="all or catalog."),
+    world: str = WorldOpt,
+    dem_dir: Path | None = DemDirOpt,
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
     """One simulated camera frame (nadir view) above a place, with its mask and truth."""
+    from lunanet.camera import Camera
+    from lunanet.coverage import require_covered, world_info
+    from lunanet.render import pose_over
     from lunanet.render.io import render_to_files
+    from lunanet.world import make_world
 
+    true_world = make_world(_world_kind(world), dem_dir=dem_dir)
+    camera = Camera()
+    require_covered(true_world, pose_over(lat, lon, alt_km, heading), camera)
     payload = render_to_files(
         lat_deg=lat, lon_deg=lon, alt_km=alt_km, sun_el_deg=sun_el, sun_az_deg=sun_az,
         brightness=brightness, seed=seed, out=out, mask=mask, sheet=sheet, heading_deg=heading,
-        mask_width_px=mask_width, mask_source=mask_source,
+        mask_width_px=mask_width, mask_source=mask_source, world=true_world, camera=camera,
     )
+    payload.update(world_info(true_world))
     write_json(json_path, payload)
     print_table(
         [
@@ -481,6 +602,7 @@ def render_cmd(
             ("catalog craters", payload["visible_catalog_craters"]),
             ("all craters", payload["visible_craters"]),
             ("render ms", payload["render_ms"]),
+            *_world_rows(payload),
             ("written", ", ".join(payload["files"].values())),
         ],
         quiet,
@@ -495,6 +617,8 @@ def bench_cmd(
     seed: int = typer.Option(0, "--seed", help="Trajectory seed of the benchmark frames."),
     weights: Path | None = typer.Option(None, "--weights", help="LunaNet weights to time "
                                         "(default: the shipped ones)."),
+    world: str = typer.Option("synthetic", "--world", help="World of the timed frames: "
+                              "synthetic (default: the published budgets) or real."),
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
@@ -502,7 +626,7 @@ def bench_cmd(
     from lunanet.bench import format_table, run_benchmarks
 
     payload = run_benchmarks(threads=_csv(threads, int, "--threads"), quick=quick, seed=seed,
-                             weights=weights, progress=not quiet)
+                             weights=weights, progress=not quiet, world=_world_kind(world))
     write_json(json_path, payload)
     if not quiet:
         typer.echo(format_table(payload))

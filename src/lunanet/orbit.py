@@ -14,6 +14,7 @@ what an ideal inertial navigation system with a known gravity model delivers to 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,10 +25,13 @@ from lunanet.errors import GeometryError
 
 __all__ = [
     "MOON_ROTATION_RAD_S",
+    "Box",
     "InitialConditions",
     "Trajectory",
     "acceleration_mcmf",
     "circular_orbit_state",
+    "ground_track_latlon",
+    "inside_coverage",
     "jacobi_integral",
     "propagate",
     "sample_initial_conditions",
@@ -177,23 +181,217 @@ def propagate(
     return Trajectory(t_eval, pos, vel, acc)
 
 
+Box = tuple[float, float, float, float]
+"""A coverage box ``(lat_min, lat_max, lon_min, lon_max)``, degrees (as ``Dem.bounds_deg()``).
+
+Longitudes are east; ``lon_max`` may exceed 180 for a box crossing the antimeridian
+(``lon_max - lon_min`` is the span, at most 360)."""
+
+_RING = 16  # points on the footprint circle checked by inside_coverage
+_TRACK_STEP_RAD = np.radians(0.25)  # spacing of the ground-track points checked
+_BATCH = 64  # candidate orbits drawn at once by the coverage sampler
+_MAX_BATCHES = 400  # 25,600 candidates before giving up
+
+
+def _check_boxes(coverage: Sequence[Sequence[float]]) -> np.ndarray:
+    boxes = np.asarray(coverage, dtype=float)
+    if boxes.ndim != 2 or boxes.shape[1] != 4 or len(boxes) == 0:
+        raise GeometryError(
+            "coverage must be a non-empty list of (lat_min, lat_max, lon_min, lon_max) boxes in "
+            f"degrees; got {coverage!r}"
+        )
+    lat0, lat1, lon0, lon1 = boxes.T
+    span = lon1 - lon0
+    if (not np.all(np.isfinite(boxes)) or np.any(lat0 < -90) or np.any(lat1 > 90)
+            or np.any(lat0 >= lat1) or np.any(span <= 0) or np.any(span > 360 + 1e-9)):
+        raise GeometryError(
+            "each coverage box must have -90 <= lat_min < lat_max <= 90 and "
+            f"0 < lon_max - lon_min <= 360 (degrees); got {boxes.tolist()}"
+        )
+    return boxes
+
+
+def inside_coverage(
+    lat_deg: np.ndarray,
+    lon_deg: np.ndarray,
+    coverage: Sequence[Sequence[float]],
+    *,
+    margin_deg: float = 0.0,
+) -> np.ndarray:
+    """Whether the disc of angular radius ``margin_deg`` around each point lies in the coverage.
+
+    A point passes when its centre and ``16`` points on the circle of radius ``margin_deg``
+    (great-circle, on the sphere) each fall inside some box of ``coverage``; the circle is
+    checked at ``margin / cos(pi / 16)``, the radius whose inscribed 16-gon contains the
+    circle, so a disc that straddles two adjacent boxes (a file seam) passes and no part of the
+    disc can leave the union between the checked points of a straight box edge.
+
+    Parameters
+    ----------
+    lat_deg, lon_deg : array_like, same shape
+        Planetocentric latitude and east longitude of the disc centres, degrees.
+    coverage : sequence of (lat_min, lat_max, lon_min, lon_max)
+        Boxes, degrees (see :data:`Box`), e.g. ``Dem.bounds_deg()``.
+    margin_deg : float
+        Disc radius, degrees of arc (>= 0): the frame's footprint half-width.
+
+    Returns
+    -------
+    numpy.ndarray of bool, same shape as the inputs
+    """
+    boxes = _check_boxes(coverage)
+    if not (np.isfinite(margin_deg) and margin_deg >= 0):
+        raise GeometryError(f"margin_deg must be a finite number >= 0; got {margin_deg}")
+    lat = np.radians(np.asarray(lat_deg, dtype=float))
+    lon = np.radians(np.asarray(lon_deg, dtype=float))
+    lat, lon = np.broadcast_arrays(lat, lon)
+    shape = lat.shape
+    lat, lon = lat.reshape(-1, 1), lon.reshape(-1, 1)
+    if margin_deg > 0:
+        d = np.radians(margin_deg) / np.cos(np.pi / _RING)
+        az = np.linspace(0.0, 2 * np.pi, _RING, endpoint=False)[None, :]
+        lat2 = np.arcsin(np.clip(np.sin(lat) * np.cos(d)
+                                 + np.cos(lat) * np.sin(d) * np.cos(az), -1.0, 1.0))
+        lon2 = lon + np.arctan2(np.sin(az) * np.sin(d) * np.cos(lat),
+                                np.cos(d) - np.sin(lat) * np.sin(lat2))
+        lat = np.concatenate([lat, lat2], axis=1)
+        lon = np.concatenate([lon, lon2], axis=1)
+    plat, plon = np.degrees(lat), np.degrees(lon)
+    ok = np.zeros(plat.shape, dtype=bool)
+    for lat0, lat1, lon0, lon1 in boxes:
+        inside = (plat >= lat0) & (plat <= lat1)
+        if lon1 - lon0 < 360.0 - 1e-9:
+            inside &= np.mod(plon - lon0, 360.0) <= lon1 - lon0
+        ok |= inside
+    return np.all(ok, axis=1).reshape(shape)
+
+
+def ground_track_latlon(
+    ic: InitialConditions,
+    duration_s: float,
+    n: int = 64,
+    *,
+    omega: float = MOON_ROTATION_RAD_S,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-satellite latitude and east longitude (deg) of a circular orbit over ``duration_s``.
+
+    Two-body circular motion (the J2 drift over a few minutes is far below a frame's width),
+    with the Moon turning under it at ``omega``: MCMF longitude = inertial longitude
+    ``- omega t``, the inertial frame coinciding with MCMF at epoch
+    (:func:`circular_orbit_state`).
+
+    Parameters
+    ----------
+    ic : InitialConditions
+        The orbit.
+    duration_s : float
+        Time span, s (>= 0).
+    n : int
+        Number of samples, evenly spaced from 0 to ``duration_s`` (>= 1).
+
+    Returns
+    -------
+    lat_deg, lon_deg : numpy.ndarray, shape (n,)
+        Latitude and east longitude in [-180, 180), degrees.
+    """
+    if not (np.isfinite(duration_s) and duration_s >= 0):
+        raise GeometryError(f"duration_s must be a finite number >= 0 s; got {duration_s}")
+    if int(n) != n or n < 1:
+        raise GeometryError(f"n must be a whole number >= 1; got {n}")
+    t = np.linspace(0.0, float(duration_s), int(n))
+    lat, lon = _track(np.array([ic.alt_km]), np.array([ic.inclination]), np.array([ic.raan]),
+                      np.array([ic.arg_latitude]), t, omega)
+    return np.degrees(lat[0]), np.mod(np.degrees(lon[0]) + 180.0, 360.0) - 180.0
+
+
+def _track(alt_km, inc, raan, u0, t, omega):
+    """Sub-satellite (lat, lon) in rad, shape (len(alt_km), len(t)), of circular orbits."""
+    rad = moon.RADIUS_M + alt_km[:, None] * 1e3
+    u = u0[:, None] + np.sqrt(moon.GM_M3_S2 / rad**3) * t[None, :]
+    ci, si = np.cos(inc)[:, None], np.sin(inc)[:, None]
+    co, so = np.cos(raan)[:, None], np.sin(raan)[:, None]
+    cu, su = np.cos(u), np.sin(u)
+    x = cu * co - su * so * ci
+    y = cu * so + su * co * ci
+    z = su * si
+    lat = np.arcsin(np.clip(z, -1.0, 1.0))
+    lon = np.arctan2(y, x) - omega * t[None, :]
+    return lat, lon
+
+
+def _orbits_through(lat, lon, heading, alt_km, t_mid, omega):
+    """Circular-orbit elements passing over (lat, lon) (rad, MCMF) at ``t_mid`` s, moving at
+    ``heading`` (rad from north towards east, in the inertial frame)."""
+    lon_in = lon + omega * t_mid  # MCMF = inertial turned by -omega t
+    cl, sl = np.cos(lat), np.sin(lat)
+    p = np.stack([cl * np.cos(lon_in), cl * np.sin(lon_in), sl], axis=-1)
+    east = np.stack([-np.sin(lon_in), np.cos(lon_in), np.zeros_like(lat)], axis=-1)
+    north = np.stack([-sl * np.cos(lon_in), -sl * np.sin(lon_in), cl], axis=-1)
+    d = np.cos(heading)[:, None] * north + np.sin(heading)[:, None] * east
+    h = np.cross(p, d)  # orbit normal (unit: p and d are orthonormal)
+    inc = np.arccos(np.clip(h[:, 2], -1.0, 1.0))
+    node = np.stack([-h[:, 1], h[:, 0], np.zeros(len(h))], axis=-1)
+    nn = np.linalg.norm(node, axis=1)
+    node = np.where(nn[:, None] > 1e-12, node / np.maximum(nn, 1e-300)[:, None], [1.0, 0, 0])
+    raan = np.mod(np.arctan2(node[:, 1], node[:, 0]), 2 * np.pi)
+    m = np.cross(h, node)
+    u_mid = np.arctan2(np.sum(p * m, axis=1), np.sum(p * node, axis=1))
+    n_mean = np.sqrt(moon.GM_M3_S2 / (moon.RADIUS_M + alt_km * 1e3) ** 3)
+    u0 = np.mod(u_mid - n_mean * t_mid, 2 * np.pi)
+    return inc, raan, u0
+
+
 def sample_initial_conditions(
     seed: int | np.random.Generator,
     *,
     alt_km_range: tuple[float, float] = (80.0, 120.0),
     max_abs_lat_deg: float = 55.0,
     duration_s: float = 300.0,
+    coverage: Sequence[Sequence[float]] | None = None,
+    margin_deg: float = 0.0,
 ) -> InitialConditions:
     """Random near-circular orbit whose ground track stays within ``±max_abs_lat_deg``.
 
     Altitude is uniform in ``alt_km_range``; inclination, node and argument of latitude are
     uniform, and draws whose sub-satellite latitude leaves the band during ``duration_s`` are
     rejected (the latitude of a circular orbit is ``asin(sin i sin u)``).
+
+    With ``coverage`` (the boxes where the world has terrain, e.g. ``Dem.bounds_deg()``), the
+    whole ground track over ``duration_s``, grown by ``margin_deg`` (the frame's footprint
+    half-width), must also lie inside the boxes (:func:`inside_coverage`, checked every 0.25
+    deg of arc). Such orbits are drawn by their middle: a sub-satellite point uniform on the
+    sphere within the boxes at ``duration_s / 2`` and a uniform heading there (for isotropic
+    orbits the sub-satellite point is uniform on the sphere and the heading uniform, so this
+    is the same distribution restricted to tracks whose middle is covered), then rejection on
+    the whole track. A small region is then as quick to sample as the whole Moon.
+
+    Parameters
+    ----------
+    seed : int or numpy.random.Generator
+        Seed of every draw; same seed, same orbit.
+    alt_km_range : (float, float)
+        Altitude range, km.
+    max_abs_lat_deg : float
+        Latitude band the ground track stays in, degrees.
+    duration_s : float
+        Length of the ground track checked, s.
+    coverage : sequence of (lat_min, lat_max, lon_min, lon_max), optional
+        Coverage boxes, degrees; ``None``: anywhere (the draws are then those of the
+        latitude-band sampler alone, unchanged).
+    margin_deg : float
+        Footprint half-width kept inside the coverage around every track point, degrees of arc.
+
+    Raises
+    ------
+    GeometryError
+        Bad ranges, or no orbit found (the track plus margin does not fit the coverage).
     """
     rng = np.random.default_rng(seed)
     lo, hi = alt_km_range
     if not (5.0 <= lo <= hi):
         raise GeometryError(f"alt_km_range must be increasing and above 5 km; got {alt_km_range}")
+    if coverage is not None:
+        return _sample_covered(rng, lo, hi, max_abs_lat_deg, duration_s, coverage, margin_deg)
     limit = np.radians(max_abs_lat_deg)
     for _ in range(10_000):
         alt = rng.uniform(lo, hi)
@@ -208,4 +406,55 @@ def sample_initial_conditions(
             return InitialConditions(alt, inc, raan, u0)
     raise GeometryError(  # pragma: no cover - only for absurd limits
         f"could not sample an orbit staying within ±{max_abs_lat_deg}° latitude"
+    )
+
+
+def _sample_covered(rng, lo, hi, max_abs_lat_deg, duration_s, coverage, margin_deg):
+    boxes = _check_boxes(coverage)
+    if not (np.isfinite(margin_deg) and margin_deg >= 0):
+        raise GeometryError(f"margin_deg must be a finite number >= 0; got {margin_deg}")
+    if not (np.isfinite(duration_s) and duration_s >= 0):
+        raise GeometryError(f"duration_s must be a finite number >= 0 s; got {duration_s}")
+    band = float(max_abs_lat_deg)
+    # Boxes clipped to the latitude band and shrunk by the margin in latitude: a track middle
+    # outside them cannot pass, so none is drawn there.
+    s0 = np.sin(np.radians(np.clip(np.maximum(boxes[:, 0] + margin_deg, -band), -90, 90)))
+    s1 = np.sin(np.radians(np.clip(np.minimum(boxes[:, 1] - margin_deg, band), -90, 90)))
+    area = np.maximum(s1 - s0, 0.0) * (boxes[:, 3] - boxes[:, 2])
+    n_mean_max = np.sqrt(moon.GM_M3_S2 / (moon.RADIUS_M + lo * 1e3) ** 3)
+    n_track = max(16, int(np.ceil(n_mean_max * duration_s / _TRACK_STEP_RAD)) + 1)
+    t = np.linspace(0.0, float(duration_s), n_track)
+    arc_deg = np.degrees(n_mean_max * duration_s)
+    if area.sum() > 0:
+        p_box = area / area.sum()
+        for _ in range(_MAX_BATCHES):
+            k = rng.choice(len(boxes), size=_BATCH, p=p_box)
+            z = rng.uniform(s0[k], s1[k])
+            lon = rng.uniform(np.radians(boxes[k, 2]), np.radians(boxes[k, 3]))
+            heading = rng.uniform(0.0, 2 * np.pi, _BATCH)
+            alt = rng.uniform(lo, hi, _BATCH)
+            lat = np.arcsin(z)
+            inc, raan, u0 = _orbits_through(lat, lon, heading, alt, 0.5 * duration_s,
+                                            MOON_ROTATION_RAD_S)
+            tl, tn = _track(alt, inc, raan, u0, t, MOON_ROTATION_RAD_S)
+            ok = np.all(np.abs(np.degrees(tl)) <= band, axis=1)
+            # The two ends first: most rejected tracks leave the coverage there (cheap).
+            ends = np.degrees(tl[:, [0, -1]]), np.degrees(tn[:, [0, -1]])
+            ok &= np.all(inside_coverage(*ends, boxes, margin_deg=margin_deg), axis=1)
+            cand = np.flatnonzero(ok)
+            if len(cand):
+                inside = inside_coverage(np.degrees(tl[cand]), np.degrees(tn[cand]), boxes,
+                                         margin_deg=margin_deg)
+                good = cand[np.all(inside, axis=1)]
+                if len(good):
+                    i = int(good[0])
+                    return InitialConditions(float(alt[i]), float(inc[i]), float(raan[i]),
+                                             float(u0[i]))
+    raise GeometryError(
+        f"no orbit at {lo:g}-{hi:g} km keeps its ground track of {duration_s:g} s "
+        f"({arc_deg:.1f} deg of arc) plus the frame half-width of {margin_deg:.2f} deg inside "
+        f"the terrain coverage {[[round(float(v), 3) for v in b] for b in boxes]} (deg: lat "
+        f"min, lat max, lon min, lon max) within ±{band:g} deg latitude "
+        f"({_BATCH * _MAX_BATCHES} draws); a shorter trajectory, a lower altitude or a DEM "
+        "covering more ground is needed"
     )

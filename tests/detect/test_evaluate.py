@@ -138,9 +138,10 @@ def test_rendered_frames_end_to_end(tmp_path):
 
     out = tmp_path / "ev.json"
     args = ["evaluate-detector", "--detector", "trinary", "--frames", "2", "--seed", "5",
-            "--brightness", "1.0", "--json", str(out), "--quiet"]
+            "--brightness", "1.0", "--world", "synthetic", "--json", str(out), "--quiet"]
     assert main(args) == 0
     d = json.loads(out.read_text())
+    assert d["world"] == "synthetic" and "terrain" not in d
     for key in ("precision", "recall", "f1", "center_error_px", "radius_error_frac",
                 "ms_per_frame", "n_detections", "n_true_positives", "n_eligible"):
         assert key in d
@@ -151,3 +152,47 @@ def test_rendered_frames_end_to_end(tmp_path):
     again = json.loads(out.read_text())
     assert again["n_true_positives"] == d["n_true_positives"]
     assert main(["evaluate-detector", "--detector", "nope", "--frames", "1", "--quiet"]) == 2
+
+
+# -- frames in the real world (the DEM's coverage) ----------------------------------------------
+
+
+def test_frame_specs_stay_inside_the_coverage_and_off_excluded_longitudes(monkeypatch):
+    from lunanet.detect import evaluate as ev
+    from lunanet.orbit import inside_coverage
+
+    box = [(-14.0, 18.0, -30.0, 2.0)]
+    specs = sample_frame_specs(30, 3, region="any", coverage=box, margin_deg=4.0)
+    lat = np.array([s.lat_deg for s in specs])
+    lon = np.array([s.lon_deg for s in specs])
+    assert np.all(inside_coverage(lat, lon, box, margin_deg=4.0))
+    assert np.ptp(lon) > 10 and np.ptp(lat) > 10  # spread over the region
+    again = sample_frame_specs(30, 3, region="any", coverage=box, margin_deg=4.0)
+    assert [s.render_seed for s in again] == [s.render_seed for s in specs]
+    # Without coverage the draws are those made before coverage existed.
+    plain = sample_frame_specs(5, 3, region="any")
+    assert [s.render_seed for s in plain] == [s.render_seed for s in
+                                              sample_frame_specs(5, 3, region="any",
+                                                                 exclude_lon_deg=())]
+    band = [(-50.0, 50.0, 60.0, 120.0)]
+    tr = sample_frame_specs(20, 1, region="train", coverage=band, margin_deg=4.0,
+                            exclude_lon_deg=[(75.0, 105.0)])
+    lons = np.array([s.lon_deg for s in tr])
+    assert np.all((lons < 75.0 - 4.0) | (lons > 105.0 + 4.0))
+    with pytest.raises(ConfigError, match="held_out"):
+        sample_frame_specs(2, 0, region="held_out", coverage=box, margin_deg=4.0)
+    monkeypatch.setattr(ev, "MAX_DRAWS_PER_FRAME", 100)
+    with pytest.raises(ConfigError, match="fits the world"):
+        sample_frame_specs(2, 0, region="any", coverage=[(0.0, 1.0, 0.0, 1.0)], margin_deg=4.0)
+
+
+def test_real_world_frames_record_the_terrain(monkeypatch):
+    pytest.importorskip("lunanet.render")
+    monkeypatch.delenv("LUNANET_DEM_DIR", raising=False)
+    from lunanet.detect.evaluate import evaluate
+
+    ev = evaluate(TrinaryEdgeDetector(), 2, 4, region="any", world="real")
+    d = ev.to_dict()
+    assert d["world"] == "real" and d["terrain"]["source"] == "shipped region"
+    assert d["n_eligible"] > 0 and d["frames"] == 2
+    assert evaluate(TrinaryEdgeDetector(), 1, 4, region="any").to_dict()["world"] == "synthetic"

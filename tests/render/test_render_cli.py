@@ -11,7 +11,7 @@ def test_render_command_writes_frame_mask_sheet_and_json(tmp_path, capsys):
     rc = main([
         "render", "--lat", "-20", "--lon", "10", "--alt-km", "100", "--sun-el", "25",
         "--sun-az", "120", "--brightness", "1.0", "--seed", "3", "--out", str(out),
-        "--mask", str(mask), "--sheet", str(sheet), "--json", str(js),
+        "--mask", str(mask), "--sheet", str(sheet), "--json", str(js), "--world", "synthetic",
     ])
     assert rc == 0
     payload = json.loads(js.read_text())
@@ -30,10 +30,11 @@ def test_render_command_writes_frame_mask_sheet_and_json(tmp_path, capsys):
 
 def test_render_command_quiet_and_heading(tmp_path, capsys):
     a, b = tmp_path / "a.png", tmp_path / "b.png"
-    assert main(["render", "--lat", "0", "--lon", "0", "--out", str(a), "--quiet"]) == 0
+    assert main(["render", "--lat", "0", "--lon", "0", "--out", str(a), "--quiet",
+                 "--world", "synthetic"]) == 0
     assert capsys.readouterr().out == ""
     assert main(["render", "--lat", "0", "--lon", "0", "--heading", "0", "--out", str(b),
-                 "--quiet"]) == 0
+                 "--quiet", "--world", "synthetic"]) == 0
     ia = cv2.imread(str(a), cv2.IMREAD_UNCHANGED).astype(float)
     ib = cv2.imread(str(b), cv2.IMREAD_UNCHANGED).astype(float)
     # Image x to the north instead of east: the frame is the same scene, turned a quarter.
@@ -52,9 +53,11 @@ def test_render_command_bad_input_is_one_line_exit_2(tmp_path, capsys):
         ["--mask-source", "nope"],
     ]
     for extra in cases:
-        rc = main(["render", "--lat", "0", "--lon", "0", "--out", str(tmp_path / "x.png"), *extra])
+        rc = main(["render", "--lat", "0", "--lon", "0", "--out", str(tmp_path / "x.png"),
+                   "--world", "synthetic", *extra])
         err = capsys.readouterr().err.strip()
         assert rc == 2, extra
         assert err.startswith("error:") and "\n" not in err, err
-    rc = main(["render", "--lat", "0", "--lon", "0", "--out", str(tmp_path / "x.jpg")])
+    rc = main(["render", "--lat", "0", "--lon", "0", "--out", str(tmp_path / "x.jpg"),
+               "--world", "synthetic"])
     assert rc == 2 and ".png" in capsys.readouterr().err

@@ -199,15 +199,17 @@ def test_cli_evaluate_matcher(tmp_path):
 
     out = tmp_path / "m.json"
     rc = main(["evaluate-matcher", "--detector", "truth", "--frames", "3", "--seed", "1",
-               "--pose-error-m", "500", "--source", "synthetic", "--json", str(out), "--quiet"])
+               "--pose-error-m", "500", "--source", "synthetic", "--world", "synthetic",
+               "--json", str(out), "--quiet"])
     assert rc == 0
     payload = json.loads(out.read_text())
     for key in ("correct_match_rate", "false_match_rate", "matches_per_frame", "n_true_matches",
                 "n_accepted", "n_correct", "n_false"):
         assert key in payload
     assert main(["evaluate-matcher", "--detector", "nope", "--frames", "1", "--quiet"]) == 2
+    assert payload["world"] == "synthetic" and "terrain" not in payload
     assert main(["evaluate-matcher", "--detector", "truth", "--frames", "1", "--source",
-                 "synthetic", "--pose-error-m", "-1", "--quiet"]) == 2
+                 "synthetic", "--pose-error-m", "-1", "--world", "synthetic", "--quiet"]) == 2
 
 
 def test_calibration_recovers_truth_detector_noise():
@@ -221,3 +223,13 @@ def test_calibration_recovers_truth_detector_noise():
                          calibrate_frames=12, truth_noise_px=1.2, truth_false_fraction=0.1)
     assert r["config"]["detection_sigma_px"] == pytest.approx(cfg.detection_sigma_px)
     assert r["calibration"]["matches_used"] == stats["matches_used"]
+
+
+def test_real_world_matcher_frames_stay_on_the_dem(monkeypatch):
+    monkeypatch.delenv("LUNANET_DEM_DIR", raising=False)
+    r = evaluate_matcher(detector="truth", frames=3, seed=2, source="synthetic", region="any",
+                         world="real")
+    assert r["world"] == "real" and r["terrain"]["source"] == "shipped region"
+    assert r["n_true_matches"] > 0 and r["correct_match_rate"] is not None
+    with pytest.raises(ConfigError, match="held_out"):
+        evaluate_matcher(detector="truth", frames=1, source="synthetic", world="real")

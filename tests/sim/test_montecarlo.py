@@ -235,7 +235,8 @@ def test_synthetic_trial_is_deterministic_and_shared_per_seed(config):
 
 def test_demo_config():
     cfg = demo_config()
-    assert (cfg.trajectories, cfg.frames) == (3, 40)
+    assert (cfg.trajectories, cfg.frames) == (3, 40) and cfg.world.kind == "real"
+    assert demo_config(world="synthetic").world.kind == "synthetic"
     assert cfg.detectors == ("lunanet", "trinary") and cfg.brightness == (0.7, 1.0, 1.3)
 
 
@@ -276,6 +277,31 @@ def test_cli_montecarlo_config_file_and_bad_options(tmp_path, synthetic_default,
     assert "--brightness" in capsys.readouterr().err
     assert main(["montecarlo", "--out", str(tmp_path / "y"), "--detectors", "sobel"]) == 2
     assert "unknown detector" in capsys.readouterr().err
+
+
+def test_cli_montecarlo_world_switch(tmp_path, synthetic_default, capsys, monkeypatch):
+    monkeypatch.delenv("LUNANET_DEM_DIR", raising=False)
+    js = tmp_path / "mc.json"
+
+    def cmd(out):
+        return ["montecarlo", "--out", str(tmp_path / out), "--trajectories", "1", "--frames",
+                "6", "--detectors", "trinary", "--brightness", "1.0", "--workers", "1",
+                "--quiet", "--json", str(js)]
+
+    args = cmd("run")
+    assert main(args + ["--world", "synthetic"]) == 0
+    data = json.loads(js.read_text())
+    assert data["world"] == "synthetic" and "terrain" not in data and "runs" in data
+    assert main(args) == 2  # the default (real) world may not resume a synthetic run
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--world synthetic to resume" in err
+    toml = tmp_path / "real.toml"
+    toml.write_text('world = "real"\n')
+    assert main(cmd("real") + ["--config", str(toml)]) == 0
+    data = json.loads(js.read_text())
+    assert data["world"] == "real" and data["terrain"]["source"] == "shipped region"
+    assert main(args + ["--world", "venus"]) == 2
+    assert "venus" in capsys.readouterr().err
 
 
 def test_cli_interrupt_says_how_to_resume(tmp_path, monkeypatch, capsys):

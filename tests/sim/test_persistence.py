@@ -239,3 +239,31 @@ def test_stale_temporaries_are_removed(tmp_path, config):
     stale.write_bytes(b"half")
     RunStore(tmp_path / "run", config)
     assert not stale.exists()
+
+
+def test_a_run_never_mixes_worlds(tmp_path):
+    kw = {"trajectories": 2, "frames": 15, "detectors": ("lunanet",), "brightness": (1.0,)}
+    real, syn = load_config(world="real", **kw), load_config(world="synthetic", **kw)
+    root = tmp_path / "run"
+    RunStore(root, syn).save(_trial(syn, brightness=1.0))
+    assert 'kind = "synthetic"' in (root / "config.toml").read_text()
+    with pytest.raises(ConfigError, match=r"synthetic world.*--world synthetic to resume"):
+        RunStore(root, real)
+    assert RunStore(root, syn).scan()[0]  # the same world resumes
+
+
+def test_folder_from_before_the_world_switch_reads_as_synthetic(tmp_path):
+    kw = {"trajectories": 2, "frames": 15, "detectors": ("lunanet",), "brightness": (1.0,)}
+    syn = load_config(world="synthetic", **kw)
+    root = tmp_path / "old"
+    RunStore(root, syn).save(_trial(syn, brightness=1.0))
+    # What an old folder holds: the same digest, and no world.kind in its TOML.
+    path = root / "config.toml"
+    path.write_text(path.read_text().replace('kind = "synthetic"\n', ""))
+    assert "kind" not in path.read_text()
+    old = RunStore.read_config(root)
+    assert old.world.kind == "synthetic" and old.digest() == syn.digest()
+    done, damaged = RunStore(root, syn).scan()
+    assert len(done) == 1 and not damaged
+    with pytest.raises(ConfigError, match="synthetic world"):
+        RunStore(root, load_config(**kw))  # the default (real) world is refused

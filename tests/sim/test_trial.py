@@ -1,14 +1,25 @@
 import numpy as np
 import pytest
 
+from lunanet import moon
+from lunanet.coverage import footprint_margin_deg
+from lunanet.errors import ConfigError
+from lunanet.orbit import inside_coverage
 from lunanet.sim.persistence import trials_equal
 from lunanet.sim.scenario import load_config
-from lunanet.sim.trial import TrajectorySetup, run_trajectory_group, run_trial, sun_at
+from lunanet.sim.trial import (
+    TrajectorySetup,
+    run_trajectory_group,
+    run_trial,
+    sun_at,
+    trial_world_info,
+)
 
 
 @pytest.fixture(scope="module")
 def cfg():
-    return load_config(frames=5, init="perturbed", detectors=("truth",), brightness=(0.7, 1.0))
+    return load_config(frames=5, init="perturbed", detectors=("truth",), brightness=(0.7, 1.0),
+                       world="synthetic")
 
 
 def test_trial_is_deterministic_and_group_equals_single(cfg):
@@ -49,3 +60,74 @@ def test_sun_elevation_is_local_and_in_range(cfg):
     assert cfg.sun.elevation_deg_min <= mid.elevation_deg <= cfg.sun.elevation_deg_max
     first = sun_at(s.sun_dir, s.trajectory.position[0])
     assert abs(first.elevation_deg - mid.elevation_deg) < 2.0  # 5 frames: ~0.3 deg of arc
+
+
+# -- the world switch --------------------------------------------------------------------------
+
+
+def test_toml_world_reaches_the_trial(tmp_path):
+    from lunanet.render.dem import SHIPPED_REGION_BOUNDS_DEG
+
+    p = tmp_path / "s.toml"
+    p.write_text('frames = 4\ndetectors = ["truth"]\nbrightness = [1.0]\nworld = "synthetic"\n')
+    syn = load_config(p)
+    assert syn.world.kind == "synthetic"
+    s = TrajectorySetup(syn, 3)
+    assert s.world.kind == "synthetic" and s.world_kind == "synthetic"
+    assert run_trial(syn, "truth", 1.0, 3).meta["world"] == "synthetic"
+    # The table form keeps the other world settings; the default world is the real one.
+    p.write_text('frames = 4\ndetectors = ["truth"]\nbrightness = [1.0]\n'
+                 '[world]\nkind = "real"\nseed = 2\n')
+    real = load_config(p)
+    assert (real.world.kind, real.world.seed) == ("real", 2)
+    assert load_config(frames=4).world.kind == "real"
+    assert load_config(p, world="synthetic").world.seed == 2  # the CLI override keeps it
+    setup = TrajectorySetup(real, 3)
+    assert setup.world.kind == "real"
+    lat, lon = np.degrees(moon.vector_to_latlon(setup.trajectory.position)[:2])
+    margin = footprint_margin_deg(setup.camera, float(setup.initial_conditions.alt_km))
+    assert np.all(inside_coverage(lat, lon, setup.world.dem.bounds_deg(), margin_deg=margin))
+    info = trial_world_info(real)
+    assert info["world"] == "real" and info["terrain"]["files"]
+    if info["terrain"]["source"] == "shipped region":
+        assert info["terrain"]["bounds"] == [list(SHIPPED_REGION_BOUNDS_DEG)]
+
+
+def test_real_trial_keeps_its_frames_on_the_dem(monkeypatch):
+    monkeypatch.delenv("LUNANET_DEM_DIR", raising=False)
+    cfg = load_config(frames=3, detectors=("truth",), brightness=(1.0,), world="real")
+    r = run_trial(cfg, "truth", 1.0, 1)
+    assert r.meta["world"] == "real" and r.frames == 3
+    assert np.all(np.isfinite(r.position_error_m))
+    setup = TrajectorySetup(cfg, 1)
+    from lunanet.coverage import frame_covered
+
+    assert all(frame_covered(setup.world, p, setup.camera) for p in setup.poses)
+
+
+def test_unknown_world_and_a_dem_too_small(tmp_path, monkeypatch):
+    with pytest.raises(ConfigError, match="unknown world 'moon2'"):
+        load_config(world="moon2")
+    p = tmp_path / "s.toml"
+    p.write_text('world = "mars"\n')
+    with pytest.raises(ConfigError, match="world.kind"):
+        load_config(p)
+    # 40 minutes of orbit cannot stay over the shipped 32 x 32 deg region.
+    monkeypatch.delenv("LUNANET_DEM_DIR", raising=False)
+    cfg = load_config(frames=1000, detectors=("truth",), brightness=(1.0,), world="real")
+    with pytest.raises(ConfigError, match="too small for this scenario"):
+        TrajectorySetup(cfg, 0)
+
+
+def test_digest_includes_the_world_kind_and_keeps_old_digests():
+    import hashlib
+    import json
+
+    syn = load_config(world="synthetic")
+    real = load_config(world="real")
+    assert syn.digest() != real.digest()
+    # A run folder written before the switch hashed the config without world.kind.
+    old = syn.model_dump(mode="json", exclude_none=True)
+    del old["world"]["kind"]
+    legacy = hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()
+    assert syn.digest() == legacy

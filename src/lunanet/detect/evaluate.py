@@ -26,6 +26,17 @@ unchanged), its epoch state from :func:`lunanet.orbit.circular_orbit_state`, a n
 (:func:`lunanet.camera.nadir_pose`), and a sun at elevation uniform in ``sun_elevation_deg``
 (default 15-45 deg) and azimuth uniform in [0, 360) deg; the renderer's sensor-noise seed is
 drawn from the same stream.
+
+Worlds
+------
+Frames are rendered in the synthetic world (the default here, so that existing figures stay
+reproducible) or, with ``world="real"``, on the GLD100 terrain
+(:func:`lunanet.world.make_world`). In the real world every frame's footprint must lie inside
+the DEM's coverage: draws whose footprint (:func:`lunanet.coverage.footprint_margin_deg` at the
+highest altitude) leaves it are drawn again, and a region the DEM does not cover is a clear
+error. Real-world *training* frames (``region="train"``) also keep their footprint off the
+real-imagery test strips (:data:`lunanet.render.imagery.TRAIN_EXCLUDED_LON_DEG`: 75-105 E and
+150-180 E), since there the terrain is the test terrain.
 """
 
 from __future__ import annotations
@@ -48,16 +59,19 @@ from lunanet.detect.metrics import (
     recall_by_radius,
 )
 from lunanet.errors import ConfigError
-from lunanet.orbit import circular_orbit_state, sample_initial_conditions
+from lunanet.orbit import circular_orbit_state, inside_coverage, sample_initial_conditions
 
 __all__ = [
     "HELD_OUT_LON_DEG",
+    "MAX_DRAWS_PER_FRAME",
     "REGIONS",
     "TRAIN_MARGIN_DEG",
     "DetectorEvaluation",
     "FrameSpec",
     "evaluate",
     "evaluate_detector",
+    "frame_limits",
+    "frame_world",
     "generate_frames",
     "is_held_out",
     "renderer_fingerprint",
@@ -70,6 +84,9 @@ HELD_OUT_LON_DEG: tuple[float, float] = (150.0, 180.0)
 
 TRAIN_MARGIN_DEG: float = 10.0
 """Longitude gap (deg) between training frame centres and the held-out band."""
+
+MAX_DRAWS_PER_FRAME: int = 5000
+"""Draws tried per frame before a region is declared outside the world's coverage."""
 
 REGIONS = ("held_out", "train", "any")
 _REGION_TAG = {"held_out": 0x4E11, "train": 0x7A1E, "any": 0xA11}
@@ -157,6 +174,9 @@ def sample_frame_specs(
     region: str = "held_out",
     alt_km_range: tuple[float, float] = (80.0, 120.0),
     sun_elevation_deg: tuple[float, float] = (15.0, 45.0),
+    coverage: Sequence[Sequence[float]] | None = None,
+    margin_deg: float = 0.0,
+    exclude_lon_deg: Sequence[tuple[float, float]] = (),
 ) -> list[FrameSpec]:
     """Draw ``n_frames`` random poses and suns, deterministically from ``seed`` and ``region``.
 
@@ -172,6 +192,20 @@ def sample_frame_specs(
         Altitude range, km.
     sun_elevation_deg : (float, float)
         Sun elevation range, deg.
+    coverage : sequence of (lat_min, lat_max, lon_min, lon_max), optional
+        Where the world has terrain (deg; ``Dem.bounds_deg()``): a frame whose footprint
+        disc (``margin_deg``) leaves it is drawn again. ``None``: anywhere (the draws are
+        then exactly those made before coverage existed).
+    margin_deg : float
+        Footprint radius, degrees of arc.
+    exclude_lon_deg : sequence of (lon_lo, lon_hi)
+        East-longitude bands (deg) no footprint may touch (drawn again otherwise).
+
+    Raises
+    ------
+    ConfigError
+        Bad options, or no frame of ``region`` fits the coverage (after
+        :data:`MAX_DRAWS_PER_FRAME` draws).
     """
     if region not in REGIONS:
         raise ConfigError(f"region must be one of {REGIONS}; got {region!r}")
@@ -183,15 +217,39 @@ def sample_frame_specs(
                           f"{sun_elevation_deg}")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), _REGION_TAG[region]]))
     specs = []
+    limited = coverage is not None or len(exclude_lon_deg) > 0
+    if coverage is not None and not _region_meets(region, coverage):
+        raise ConfigError(
+            f"the world's terrain coverage {_show_boxes(coverage)} (deg: lat min, lat max, lon "
+            f"min, lon max) has no ground at the longitudes of region {region!r} "
+            f"({_region_text(region)}); use another region (--region any), a DEM that covers "
+            "it (LUNANET_DEM_DIR) or --world synthetic"
+        )
     for i in range(int(n_frames)):
-        ic = sample_initial_conditions(rng, alt_km_range=alt_km_range)
-        r, v = circular_orbit_state(ic)
-        target = _target_lon(rng, region)
-        if target is not None:
-            _, lon, _ = moon.vector_to_latlon(r)
-            ic = replace(ic, raan=float(np.mod(ic.raan + np.radians(target) - lon, 2 * np.pi)))
+        for _ in range(MAX_DRAWS_PER_FRAME if limited else 1):
+            ic = sample_initial_conditions(rng, alt_km_range=alt_km_range)
             r, v = circular_orbit_state(ic)
-        lat, lon, alt = moon.vector_to_latlon(r)
+            target = _target_lon(rng, region)
+            if target is None and coverage is not None:
+                target = _covered_lon(rng, coverage)
+            if target is not None:
+                _, lon, _ = moon.vector_to_latlon(r)
+                ic = replace(ic, raan=float(np.mod(ic.raan + np.radians(target) - lon,
+                                                   2 * np.pi)))
+                r, v = circular_orbit_state(ic)
+            lat, lon, alt = moon.vector_to_latlon(r)
+            if not limited or _footprint_allowed(np.degrees(lat), np.degrees(lon), coverage,
+                                                 margin_deg, exclude_lon_deg):
+                break
+        else:
+            raise ConfigError(
+                f"no frame of region {region!r} at {alt_km_range[0]:g}-{alt_km_range[1]:g} km "
+                f"fits the world's terrain coverage {_show_boxes(coverage)} (deg: lat min, lat "
+                f"max, lon min, lon max) with its footprint radius of {margin_deg:.2f} deg"
+                + (f", off the longitudes {list(exclude_lon_deg)}" if exclude_lon_deg else "")
+                + f" ({MAX_DRAWS_PER_FRAME} draws); use another region (--region any), a DEM "
+                "that covers it (LUNANET_DEM_DIR) or --world synthetic"
+            )
         el = float(rng.uniform(el_lo, el_hi))
         az = float(rng.uniform(0.0, 360.0))
         rseed = int(rng.integers(0, 2**31 - 1))
@@ -200,6 +258,94 @@ def sample_frame_specs(
                       float(alt) / 1e3, el, az, rseed)
         )
     return specs
+
+
+def _covered_lon(rng: np.random.Generator, coverage: Sequence[Sequence[float]]) -> float:
+    """An east longitude (deg) uniform over the coverage boxes' longitude spans (region "any"
+    in a world with coverage: the frame centre is moved there, its latitude kept)."""
+    spans = np.array([float(b[3]) - float(b[2]) for b in coverage])
+    k = int(rng.choice(len(spans), p=spans / spans.sum()))
+    return float(_wrap_lon(float(coverage[k][2]) + rng.uniform(0.0, spans[k])))
+
+
+def _region_lon(region: str) -> tuple[float, float]:
+    """``(start, length)`` of a region's east longitudes, deg (as :func:`_target_lon`)."""
+    lo, hi = HELD_OUT_LON_DEG
+    if region == "held_out":
+        return lo, hi - lo
+    if region == "train":
+        return hi + TRAIN_MARGIN_DEG, 360.0 - (hi - lo) - 2 * TRAIN_MARGIN_DEG
+    return -180.0, 360.0
+
+
+def _region_text(region: str) -> str:
+    lo, hi = HELD_OUT_LON_DEG
+    if region == "held_out":
+        return f"east longitudes {lo:g}-{hi:g}"
+    if region == "train":
+        return f"east longitudes outside {lo - TRAIN_MARGIN_DEG:g}-{hi + TRAIN_MARGIN_DEG:g}"
+    return "all longitudes"
+
+
+def _region_meets(region: str, coverage: Sequence[Sequence[float]]) -> bool:
+    """Whether some coverage box shares longitudes with the region (a quick first test)."""
+    start, length = _region_lon(region)
+    for b in coverage:
+        lon0, span = float(b[2]), float(b[3]) - float(b[2])
+        d = (lon0 - start) % 360.0
+        if d < length or d + span > 360.0:
+            return True
+    return False
+
+
+def _show_boxes(coverage: Sequence[Sequence[float]] | None) -> str:
+    if coverage is None:
+        return "(the whole Moon)"
+    return str([[round(float(v), 3) for v in b] for b in coverage][:8])
+
+
+def _footprint_allowed(lat_deg: float, lon_deg: float,
+                       coverage: Sequence[Sequence[float]] | None, margin_deg: float,
+                       exclude_lon_deg: Sequence[tuple[float, float]]) -> bool:
+    """Whether a footprint disc is inside the coverage and off the excluded longitudes."""
+    if coverage is not None and not bool(inside_coverage(lat_deg, lon_deg, coverage,
+                                                         margin_deg=margin_deg)):
+        return False
+    if exclude_lon_deg:
+        from lunanet.coverage import touches_lon_bands
+
+        return not touches_lon_bands(lat_deg, lon_deg, margin_deg, exclude_lon_deg)
+    return True
+
+
+def frame_world(world: Any = "synthetic", *, seed: int = 0, dem_dir: Any = None) -> Any:
+    """A world object from a kind (``"synthetic"``, ``"real"``) or a world itself.
+
+    Kinds go through :func:`lunanet.world.make_world` (cached there).
+    """
+    if not isinstance(world, str):
+        return world
+    from lunanet.world import make_world
+
+    return make_world(world, seed=seed, dem_dir=dem_dir)
+
+
+def frame_limits(world: Any, camera: Camera, alt_km_max: float, region: str
+                 ) -> dict[str, Any]:
+    """``coverage``, ``margin_deg`` and ``exclude_lon_deg`` for :func:`sample_frame_specs`
+    in ``world`` (empty for the synthetic world: every place is allowed there)."""
+    from lunanet.coverage import footprint_margin_deg, world_coverage
+
+    coverage = world_coverage(world)
+    if coverage is None:
+        return {}
+    out: dict[str, Any] = {"coverage": coverage,
+                           "margin_deg": footprint_margin_deg(camera, alt_km_max)}
+    if region == "train":
+        from lunanet.render.imagery import TRAIN_EXCLUDED_LON_DEG
+
+        out["exclude_lon_deg"] = TRAIN_EXCLUDED_LON_DEG
+    return out
 
 
 def generate_frames(
@@ -212,9 +358,12 @@ def generate_frames(
     sun_elevation_deg: tuple[float, float] = (15.0, 45.0),
     camera: Camera | None = None,
     progress: bool = False,
+    world: Any = "synthetic",
 ) -> list[Any]:
     """Render the frames of :func:`sample_frame_specs` with :func:`lunanet.render.render_frame`.
 
+    ``world`` is a kind (``"synthetic"``, ``"real"``) or a world object; in the real world
+    the frames stay inside the DEM's coverage (see the module docstring).
     Returns a list of :class:`lunanet.render.Frame` (image, truth, pose, sun, ...).
     """
     from lunanet.render import Sun, render_frame  # lazy: the renderer is a heavier stage
@@ -222,14 +371,15 @@ def generate_frames(
     if not (np.isfinite(brightness) and brightness > 0):
         raise ConfigError(f"brightness must be a positive number; got {brightness}")
     cam = camera if camera is not None else Camera()
+    w = frame_world(world)
     specs = sample_frame_specs(
         n_frames, seed, region=region, alt_km_range=alt_km_range,
-        sun_elevation_deg=sun_elevation_deg,
+        sun_elevation_deg=sun_elevation_deg, **frame_limits(w, cam, alt_km_range[1], region),
     )
     frames = []
     for spec in _progress(specs, progress, "render"):
         sun = Sun(spec.sun_elevation_deg, spec.sun_azimuth_deg)
-        frames.append(render_frame(spec.pose, cam, sun, brightness, spec.render_seed))
+        frames.append(render_frame(spec.pose, cam, sun, brightness, spec.render_seed, world=w))
     return frames
 
 
@@ -403,16 +553,22 @@ def evaluate(
     alt_km_range: tuple[float, float] = (80.0, 120.0),
     give_sun: bool = True,
     progress: bool = False,
+    world: Any = "synthetic",
 ) -> DetectorEvaluation:
     """Generate fresh frames and evaluate a detector (by name or object) on them.
 
     This is what ``lunanet evaluate-detector`` runs; see :func:`generate_frames` and
-    :func:`evaluate_detector` for the parameters.
+    :func:`evaluate_detector` for the parameters. The settings record the world
+    (``world``, and for the real world ``terrain``: the DEM's source and files).
     """
+    from lunanet.coverage import world_info
+
     det = resolve_detector(detector) if isinstance(detector, str) else detector
     renderer = renderer_fingerprint()  # before rendering: the code that renders these frames
+    w = frame_world(world)
     frames = generate_frames(
-        n_frames, seed, brightness, region=region, alt_km_range=alt_km_range, progress=progress
+        n_frames, seed, brightness, region=region, alt_km_range=alt_km_range, progress=progress,
+        world=w,
     )
     settings = {
         "frames": int(n_frames),
@@ -421,5 +577,6 @@ def evaluate(
         "region": region,
         "alt_km_range": [float(alt_km_range[0]), float(alt_km_range[1])],
         "renderer": renderer,
+        **world_info(w),
     }
     return evaluate_detector(det, frames, give_sun=give_sun, progress=progress, settings=settings)

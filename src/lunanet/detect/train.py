@@ -131,12 +131,6 @@ class FrameSpec:
         return nadir_pose(r, v)
 
 
-def _in_band(lon_deg: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """Whether longitudes (deg) lie in ``[lo, hi]`` taken modulo 360."""
-    width = hi - lo
-    return np.mod(lon_deg - lo, 360.0) <= width
-
-
 def sample_frame_specs(
     n: int,
     seed: int,
@@ -221,6 +215,13 @@ class DatasetConfig:
         Rim-ring width of the target masks, px (None: the renderer's default of 1 px). Two
         pixels give the network a target it can localise at CPU-trainable widths; skeleton
         thinning in post-processing brings the ring back to its centre line.
+    world : {"synthetic", "real"}
+        The world the frames are rendered in (:func:`lunanet.world.make_world`). In the real
+        world only frames that see covered DEM ground and keep their footprint off the
+        real-imagery test strips (``lunanet.render.imagery.TRAIN_EXCLUDED_LON_DEG``) are kept
+        (see :func:`build_dataset`).
+    dem_dir : str or None
+        The real world's DEM folder (``None``: the usual search, ``$LUNANET_DEM_DIR`` first).
     """
 
     n_frames: int = 3000
@@ -230,10 +231,21 @@ class DatasetConfig:
     brightness: float = 1.0
     world_seed: int = 0
     mask_width_px: int | None = 2
+    world: str = "synthetic"
+    dem_dir: str | None = None
 
     def key(self) -> str:
-        """Short hash naming the cache of this configuration."""
-        blob = json.dumps(asdict(self), sort_keys=True).encode()
+        """Short hash naming the cache of this configuration.
+
+        ``world = "synthetic"`` and ``dem_dir = None`` are left out of the hashed text, so
+        data sets cached before the world switch keep their keys.
+        """
+        d = asdict(self)
+        if d["world"] == "synthetic":
+            del d["world"]
+        if d["dem_dir"] is None:
+            del d["dem_dir"]
+        blob = json.dumps(d, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:12]
 
 
@@ -333,21 +345,28 @@ def build_dataset(
 
     Each frame is :func:`lunanet.render.render_frame` at a :class:`FrameSpec` from
     :func:`sample_frame_specs` (split ``"train"``); the target is its rim-ring mask.
+    In the real world (``config.world``) the specifications are drawn in a larger set and the
+    first ``n_frames`` that see only covered DEM ground
+    (:func:`lunanet.coverage.frame_covered`) and keep their footprint off
+    ``TRAIN_EXCLUDED_LON_DEG`` are kept, in order.
     """
     from tqdm.auto import tqdm
 
     from lunanet.render import Sun, render_frame
-    from lunanet.world import default_world
+    from lunanet.world import make_world
 
     if cache is not None and Path(cache).is_file():
         ds = load_dataset(cache)
         if ds.meta.get("config_key") == config.key():
             return ds
     cam = camera or Camera()
-    specs = sample_frame_specs(config.n_frames, config.seed, split="train", camera=cam,
-                               gsd_range_m=config.gsd_range_m,
-                               sun_el_range_deg=config.sun_el_range_deg)
-    world = default_world(config.world_seed)
+    world = make_world(config.world, seed=config.world_seed, dem_dir=config.dem_dir)
+    if config.world == "synthetic":
+        specs = sample_frame_specs(config.n_frames, config.seed, split="train", camera=cam,
+                                   gsd_range_m=config.gsd_range_m,
+                                   sun_el_range_deg=config.sun_el_range_deg)
+    else:
+        specs = _covered_specs(config, cam, world)
     kwargs: dict[str, Any] = {}
     if config.mask_width_px is not None:
         kwargs["mask_width_px"] = config.mask_width_px
@@ -376,6 +395,58 @@ def build_dataset(
     if cache is not None:
         ds.save(cache)
     return ds
+
+
+def _covered_specs(config: DatasetConfig, cam: Camera, world: Any) -> list[FrameSpec]:
+    """The first ``config.n_frames`` training specifications allowed in a real world.
+
+    Drawn from one larger set (its size from the share allowed in a probe set of 2,000), so
+    the result depends on the configuration only.
+    """
+    from lunanet.coverage import (
+        footprint_margin_deg,
+        frame_covered,
+        touches_lon_bands,
+        world_coverage,
+    )
+    from lunanet.orbit import inside_coverage
+    from lunanet.render.imagery import TRAIN_EXCLUDED_LON_DEG
+
+    boxes = world_coverage(world)
+
+    def allowed_all(specs: list[FrameSpec]) -> list[bool]:
+        # The frame centre first (vectorised, cheap), then the whole footprint.
+        lat = np.array([s.lat_deg for s in specs])
+        lon = np.array([s.lon_deg for s in specs])
+        centre = inside_coverage(lat, lon, boxes) if len(specs) else np.zeros(0, bool)
+        out = []
+        for s, ok in zip(specs, centre, strict=True):
+            if ok:
+                margin = footprint_margin_deg(cam, s.alt_m / 1e3)
+                ok = (not touches_lon_bands(s.lat_deg, s.lon_deg, margin,
+                                            TRAIN_EXCLUDED_LON_DEG)
+                      and frame_covered(world, s.pose(), cam))
+            out.append(bool(ok))
+        return out
+
+    kw = {"split": "train", "camera": cam, "gsd_range_m": config.gsd_range_m,
+          "sun_el_range_deg": config.sun_el_range_deg}
+    n = int(config.n_frames)
+    probe = sample_frame_specs(2000, config.seed, **kw)
+    share = sum(allowed_all(probe)) / len(probe)
+    if n and share == 0:
+        raise ConfigError(
+            f"no training frame fits the real world's DEM ({world.dem.info()['source']}, "
+            f"bounds {world.dem.bounds_deg()} deg) off the test longitudes "
+            f"{list(TRAIN_EXCLUDED_LON_DEG)} (0 of 2000 drawn); point LUNANET_DEM_DIR at a "
+            "larger DEM or use the synthetic world"
+        )
+    draw = sample_frame_specs(int(np.ceil(1.3 * n / max(share, 1e-9))) + 64, config.seed, **kw)
+    kept = [s for s, ok in zip(draw, allowed_all(draw), strict=True) if ok][:n]
+    if len(kept) < n:  # pragma: no cover - 1.3x the expected share plus 64 spare draws
+        raise ConfigError(f"only {len(kept)} of {n} training frames fit the real world's DEM; "
+                          "ask for fewer frames")
+    return kept
 
 
 def _renderer_digest() -> str:
@@ -613,6 +684,18 @@ class TrainConfig:
     augment : bool
         Photometric augmentation of the training crops (gamma, contrast, blur, noise, hot
         pixels; see ``_augment_photometry``), for real imagery.
+    wac_frames, wac_val_frames : int
+        Real LROC WAC frames of the train and validation regions
+        (:func:`lunanet.detect.datasets.build_wac_dataset`, seeds ``seed + 1`` and
+        ``seed + 2``) added to the rendered frames. With ``wac_val_frames`` the run validates
+        (and calibrates its threshold) on those validation-region frames only.
+    wac_gsd_range_m : (float, float)
+        Ground samples of the WAC frames, m/px.
+    extra_datasets : tuple of str
+        Further cached data sets (``.npz`` of :meth:`RimDataset.save`, e.g. real-world
+        renders) to train on.
+    real_dir : str or None
+        Folder of the real data set (:func:`lunanet.render.imagery.find_real_dir`).
     """
 
     out_dir: str = ".train/run"
@@ -637,6 +720,11 @@ class TrainConfig:
     synthetic: bool = False
     init_from: str | None = None
     augment: bool = False
+    wac_frames: int = 0
+    wac_val_frames: int = 0
+    wac_gsd_range_m: tuple[float, float] = (1895.0, 3790.0)
+    extra_datasets: tuple[str, ...] = ()
+    real_dir: str | None = None
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "crop_px", "val_every", "val_frames", "threads"):
@@ -661,6 +749,9 @@ class TrainConfig:
         for k in ("gsd_range_m", "sun_el_range_deg"):
             if k in ds:
                 ds[k] = tuple(ds[k])
+        for k in ("wac_gsd_range_m", "extra_datasets"):
+            if k in d:
+                d[k] = tuple(d[k])
         return cls(dataset=DatasetConfig(**ds), **d)
 
 
@@ -715,6 +806,19 @@ def _load_checkpoint(path: Path) -> dict[str, Any]:
     return ck
 
 
+def _load_initial_weights(path: Path) -> dict[str, Any]:
+    """``model`` state and ``unet_config`` of a checkpoint or of an exported weights file."""
+    if not path.is_file():
+        raise DataNotFoundError(f"--init-from: no file at {path}")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for a bad file
+        raise ModelError(f"cannot read {path}: {exc}") from exc
+    if isinstance(blob, dict) and blob.get("format") == WEIGHTS_FORMAT:
+        return {"model": blob["state_dict"], "unet_config": blob["unet_config"]}
+    return _load_checkpoint(path)
+
+
 def _split(n: int, cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1]))
     perm = rng.permutation(n)
@@ -733,12 +837,40 @@ def _append_log(path: Path, row: dict[str, Any]) -> None:
 
 
 def _run_dataset(cfg: TrainConfig, *, progress: bool) -> RimDataset:
-    """The frames a run trains on: synthetic, or rendered (cached in the run folder)."""
+    """The frames a run trains on: synthetic, or rendered (cached in the run folder).
+
+    With real-imagery sources configured (``wac_frames``, ``wac_val_frames``,
+    ``extra_datasets``) they are appended after the rendered frames, the WAC validation
+    frames last; ``meta["val_index"]`` then names those validation frames.
+    """
     if cfg.synthetic:
         return make_synthetic_dataset(cfg.dataset.n_frames, cfg.dataset.seed, size=cfg.crop_px,
                                       max_craters=6)
-    return build_dataset(cfg.dataset, cache=Path(cfg.out_dir) / "dataset.npz",
-                         progress=progress)
+    out = Path(cfg.out_dir)
+    rendered = build_dataset(cfg.dataset, cache=out / "dataset.npz", progress=progress)
+    if not (cfg.wac_frames or cfg.wac_val_frames or cfg.extra_datasets):
+        return rendered
+    from lunanet.catalog import load_catalog
+    from lunanet.detect.datasets import build_wac_dataset, concat_datasets
+
+    cat = load_catalog()
+    parts = [rendered]
+    if cfg.wac_frames:
+        parts.append(build_wac_dataset("train", cfg.wac_frames, cfg.seed + 1, catalog=cat,
+                                       gsd_range_m=cfg.wac_gsd_range_m, real_dir=cfg.real_dir,
+                                       cache=out / "wac_train.npz", progress=progress))
+    parts.extend(load_dataset(p) for p in cfg.extra_datasets)
+    n_val = 0
+    if cfg.wac_val_frames:
+        val = build_wac_dataset("val", cfg.wac_val_frames, cfg.seed + 2, catalog=cat,
+                                gsd_range_m=cfg.wac_gsd_range_m, real_dir=cfg.real_dir,
+                                cache=out / "wac_val.npz", progress=progress)
+        parts.append(val)
+        n_val = len(val)
+    ds = concat_datasets(parts)
+    if n_val:
+        ds.meta["val_index"] = list(range(len(ds) - n_val, len(ds)))
+    return ds
 
 
 def train(
@@ -785,6 +917,8 @@ def train(
     torch.set_num_threads(cfg.threads)
     try:
         ds = dataset if dataset is not None else _run_dataset(cfg, progress=progress)
+        if val_index is None and "val_index" in ds.meta:
+            val_index = np.asarray(ds.meta["val_index"], dtype=int)
         if ds.images.shape[1] < cfg.crop_px or ds.images.shape[2] < cfg.crop_px:
             raise ConfigError(
                 f"crop_px {cfg.crop_px} exceeds the frames ({ds.images.shape[1:]}) of the data set"
@@ -804,7 +938,7 @@ def train(
         rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 2]))
         step, elapsed, best_f1 = 0, 0.0, -1.0
         if cfg.init_from is not None and not resume:
-            init = _load_checkpoint(Path(cfg.init_from))
+            init = _load_initial_weights(Path(cfg.init_from))
             if init.get("unet_config") != model.config.to_dict():
                 raise ConfigError(
                     f"--init-from {cfg.init_from}: its network {init.get('unet_config')} is not "
@@ -980,7 +1114,10 @@ def recalibrate(checkpoint: str | os.PathLike, *, n_frames: int | None = None,
     # The run's own frames, from the cache beside the checkpoint (rendered again if missing).
     cfg = replace(TrainConfig.from_dict(ck["train_config"]), out_dir=str(ck_path.parent))
     ds = _run_dataset(cfg, progress=progress)
-    _, val_idx = _split(len(ds), cfg)
+    if "val_index" in ds.meta:
+        val_idx = np.asarray(ds.meta["val_index"], dtype=int)
+    else:
+        _, val_idx = _split(len(ds), cfg)
     if n_frames is not None:
         if int(n_frames) != n_frames or n_frames < 1:
             raise ConfigError(f"n_frames must be a whole number >= 1; got {n_frames}")

@@ -34,6 +34,11 @@ before the renderer). The ``truth`` detector (:class:`TruthDetector`) reads the 
 ellipses and adds centre and axis noise, drops a share and injects false detections, so that
 matching can be measured independently of detector quality. :func:`calibrate_match_config`
 measures a detector's noise model for the matcher on training-region frames.
+
+``world`` picks the true world: ``"synthetic"`` (the library default, the figures made before
+the world switch) or ``"real"`` (GLD100 terrain; the catalogs' real errors; frames kept inside
+the DEM's coverage, see :mod:`lunanet.detect.evaluate`). The results record it (``world``, and
+``terrain`` for the real world).
 """
 
 from __future__ import annotations
@@ -402,6 +407,7 @@ def calibrate_match_config(
     brightness: float = 1.0,
     source: str = "auto",
     world_seed: int = 0,
+    world: str | Any = "synthetic",
     camera: cm.Camera | None = None,
     catalog: CraterCatalog | None = None,
     base: MatchConfig | None = None,
@@ -437,16 +443,17 @@ def calibrate_match_config(
     source = _resolve_source(source, name, truth_like)
     if int(frames) != frames or frames < 1:
         raise ConfigError(f"calibration frames must be a whole number >= 1; got {frames}")
-    from lunanet.detect.evaluate import sample_frame_specs
-    from lunanet.world import default_world
+    from lunanet.coverage import world_info
+    from lunanet.detect.evaluate import frame_limits, frame_world, sample_frame_specs
 
-    world = default_world(int(world_seed))
+    world = frame_world(world, seed=int(world_seed))
     takes_sun = not truth_like and _takes_sun(det_obj)
     res_xy: list[np.ndarray] = []
     ratio: list[float] = []
     cat_px: list[float] = []
     f = camera.focal_px
-    for spec in sample_frame_specs(int(frames), int(seed), region=region):
+    limits = frame_limits(world, camera, 120.0, region)
+    for spec in sample_frame_specs(int(frames), int(seed), region=region, **limits):
         frame = make_frame(spec, camera, source=source, brightness=brightness, world=world)
         dets, origin = _detect(det_obj, frame, spec.index, camera, takes_sun)
         tid = detection_truth_ids(dets, frame, (camera.height, camera.width), origin=origin)
@@ -488,6 +495,7 @@ def calibrate_match_config(
         "diameter_ratio_bias": bias,
         "diameter_ratio_spread": spread,
         "diameter_sigma_frac": cfg.diameter_sigma_frac,
+        **world_info(world),
     }
     return cfg, stats
 
@@ -502,6 +510,7 @@ def evaluate_matcher(
     source: str = "auto",
     region: str = "held_out",
     world_seed: int = 0,
+    world: str | Any = "synthetic",
     camera: cm.Camera | None = None,
     catalog: CraterCatalog | None = None,
     config: MatchConfig | None = None,
@@ -535,8 +544,10 @@ def evaluate_matcher(
         Where frame centres go (:func:`lunanet.detect.evaluate.sample_frame_specs`; the
         held-out longitudes by default, as for detector evaluation).
     world_seed : int
-        Seed of the true world (:func:`lunanet.world.default_world`; the renderer's default
+        Seed of the true world (:func:`lunanet.world.make_world`; the renderer's default
         is 0).
+    world : {"synthetic", "real"} or World
+        The true world (see the module docstring).
     camera, catalog, config : optional
         Camera (default 256 px, 70 deg), catalog (default :func:`load_catalog`), matcher tuning
         (default :class:`MatchConfig`).
@@ -560,7 +571,8 @@ def evaluate_matcher(
     return evaluate_matcher_sweep(
         pose_errors_m=[pose_error_m], detector=detector, frames=frames, seed=seed,
         brightness=brightness, source=source, region=region, world_seed=world_seed,
-        camera=camera, catalog=catalog, config=config, calibrate_frames=calibrate_frames,
+        world=world, camera=camera, catalog=catalog, config=config,
+        calibrate_frames=calibrate_frames,
         truth_noise_px=truth_noise_px, truth_false_fraction=truth_false_fraction,
         truth_drop_fraction=truth_drop_fraction, progress=progress,
     )[0]
@@ -576,6 +588,7 @@ def evaluate_matcher_sweep(
     source: str = "auto",
     region: str = "held_out",
     world_seed: int = 0,
+    world: str | Any = "synthetic",
     camera: cm.Camera | None = None,
     catalog: CraterCatalog | None = None,
     config: MatchConfig | None = None,
@@ -614,14 +627,15 @@ def evaluate_matcher_sweep(
     if config is None and calibrate_frames > 0:
         config, calibration = calibrate_match_config(
             det_obj, frames=int(calibrate_frames), seed=seed, brightness=brightness,
-            source=source, world_seed=world_seed, camera=camera, catalog=catalog,
+            source=source, world_seed=world_seed, world=world, camera=camera, catalog=catalog,
         )
     config = config or MatchConfig()
-    from lunanet.detect.evaluate import sample_frame_specs
-    from lunanet.world import default_world
+    from lunanet.coverage import world_info
+    from lunanet.detect.evaluate import frame_limits, frame_world, sample_frame_specs
 
-    world = default_world(int(world_seed))
-    specs = sample_frame_specs(int(frames), int(seed), region=region)
+    world = frame_world(world, seed=int(world_seed))
+    specs = sample_frame_specs(int(frames), int(seed), region=region,
+                               **frame_limits(world, camera, 120.0, region))
     takes_sun = not truth_like and _takes_sun(det_obj)
 
     n_err = len(errors)
@@ -669,6 +683,7 @@ def evaluate_matcher_sweep(
             "frame_source": source,
             "region": region,
             "world_seed": int(world_seed),
+            **world_info(world),
             "identity": identity,
             "correct_match_rate": _ratio(tot["n_correct"], tot["n_detections_catalog"]),
             "false_match_rate": _ratio(tot["n_false"], tot["n_accepted"]),

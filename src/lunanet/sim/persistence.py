@@ -169,6 +169,12 @@ class RunStore:
         self.digest = config.digest()
         self.trials_dir = self.out_dir / "trials"
         existing = self.read_config(self.out_dir)
+        if existing is not None and existing.world.kind != config.world.kind:
+            raise ConfigError(
+                f"{self.out_dir} holds a run in the {existing.world.kind} world and this config "
+                f"asks for the {config.world.kind} world; one run never mixes worlds: pass "
+                f"--world {existing.world.kind} to resume it, or use another --out folder"
+            )
         if existing is not None and existing.digest() != self.digest:
             diffs = _config_differences(existing, config)
             shown = "; ".join(diffs[:6]) + ("; ..." if len(diffs) > 6 else "")
@@ -202,7 +208,8 @@ class RunStore:
             return None
         try:
             first = path.read_text().splitlines()[0] if path.stat().st_size else ""
-            cfg = load_config(path)
+            # Folders written before the world switch name no world kind: they are synthetic.
+            cfg = load_config(path, missing_world_kind="synthetic")
         except (ConfigError, UnicodeDecodeError, OSError) as exc:
             raise ConfigError(
                 f"{path} cannot be read as a run config ({exc}); "

@@ -4,6 +4,17 @@ Defaults are the architecture's default scenario (``ARCHITECTURE.md``): 80-120 k
 orbits, 120 frames at 2.5 s, a 256x256 70-degree nadir camera, sun elevation 15-45 degrees,
 IMU noise 0.1 m/s^2 per axis, catalog error 100 m / 5 %, and both filter starts.
 Loaded from and saved to TOML.
+
+The world is the real one by default (``[world] kind = "real"``, or the shorthand
+``world = "real"``): the GLD100 terrain of :func:`lunanet.render.dem.load_dem` (``dem_dir``,
+else ``$LUNANET_DEM_DIR``, the user cache, the region shipped in the package), ground tracks
+kept inside the DEM's coverage; ``"synthetic"`` is the catalog-perturbation world (fast, the
+one unit tests use). The catalog-error fields of ``[world]`` apply to the synthetic world only:
+the real world carries the catalogs' real errors.
+
+Run folders written before the world switch hold no ``world.kind``; they were synthetic, and
+:meth:`ScenarioConfig.digest` leaves ``kind = "synthetic"`` out so that their digests still
+match (``load_config(..., missing_world_kind="synthetic")`` reads them).
 """
 
 from __future__ import annotations
@@ -25,11 +36,13 @@ __all__ = [
     "OrbitConfig",
     "ScenarioConfig",
     "SunConfig",
+    "WORLD_KINDS",
     "WorldConfig",
     "load_config",
 ]
 
 DETECTOR_NAMES = ("lunanet", "trinary", "truth")
+WORLD_KINDS = ("real", "synthetic")
 
 
 class _Model(BaseModel):
@@ -70,8 +83,16 @@ class SunConfig(_Model):
 
 
 class WorldConfig(_Model):
-    """The simulated true world: catalog error and background craters."""
+    """The simulated true world: which one, and (synthetic) catalog error and background.
 
+    ``kind`` is ``"real"`` (GLD100 terrain; ``dem_dir`` names the DEM folder, ``None`` the
+    usual search) or ``"synthetic"``; ``seed`` seeds the world's random parts (the sub-DEM
+    craters of the real world). ``position_sigma_m``, ``diameter_sigma_frac`` and
+    ``background`` shape the synthetic world; the real world uses ``background`` only.
+    """
+
+    kind: Literal["real", "synthetic"] = "real"
+    dem_dir: str | None = None
     seed: int = Field(0, ge=0)
     position_sigma_m: float = Field(100.0, ge=0.0)
     diameter_sigma_frac: float = Field(0.05, ge=0.0, lt=0.5)
@@ -108,6 +129,14 @@ class ScenarioConfig(_Model):
     sun: SunConfig = SunConfig()
     world: WorldConfig = WorldConfig()
     filter: FilterConfig = FilterConfig()
+
+    @field_validator("world", mode="before")
+    @classmethod
+    def _world_shorthand(cls, v):
+        # ``world = "real"`` in TOML (or a CLI override) names the kind only.
+        if isinstance(v, str):
+            return {"kind": v.strip().lower()}
+        return v
 
     @field_validator("detectors")
     @classmethod
@@ -146,8 +175,16 @@ class ScenarioConfig(_Model):
         return sorted(keys)
 
     def digest(self) -> str:
-        """Stable SHA-256 of the configuration (used to refuse mixing runs in one folder)."""
-        blob = json.dumps(self.model_dump(mode="json", exclude_none=True), sort_keys=True).encode()
+        """Stable SHA-256 of the configuration (used to refuse mixing runs in one folder).
+
+        The world kind is part of it, so a resumed run never mixes worlds; ``kind =
+        "synthetic"`` is left out of the hashed text, so that runs made before the world switch
+        (all synthetic) keep their digests.
+        """
+        data = self.model_dump(mode="json", exclude_none=True)
+        if data["world"].get("kind") == "synthetic":
+            del data["world"]["kind"]
+        blob = json.dumps(data, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()
 
     def to_toml(self) -> str:
@@ -172,10 +209,15 @@ def _format_validation(exc: ValidationError) -> str:
     return "invalid scenario config: " + "; ".join(parts)
 
 
-def load_config(path: str | Path | None = None, **overrides) -> ScenarioConfig:
+def load_config(path: str | Path | None = None, *, missing_world_kind: str | None = None,
+                **overrides) -> ScenarioConfig:
     """Load a :class:`ScenarioConfig` from TOML (or defaults), then apply non-None overrides.
 
-    Overrides use top-level field names (``frames=60``, ``detectors=("lunanet",)``).
+    Overrides use top-level field names (``frames=60``, ``detectors=("lunanet",)``), plus
+    ``world="real" | "synthetic"`` (the world kind, kept with the file's other ``[world]``
+    settings) and ``dem_dir`` (the real world's DEM folder).
+    ``missing_world_kind`` is the world kind of a file that names none (``"synthetic"`` for
+    run folders written before the world switch); ``None``: the default, ``"real"``.
     Any problem (missing file, bad TOML, invalid value) raises :class:`ConfigError`.
     """
     data: dict = {}
@@ -187,5 +229,25 @@ def load_config(path: str | Path | None = None, **overrides) -> ScenarioConfig:
             data = tomllib.loads(p.read_text())
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise ConfigError(f"config file {p} is not valid TOML: {exc}") from None
+    world = data.get("world", {})
+    if isinstance(world, str):
+        world = {"kind": world}
+    elif not isinstance(world, dict):
+        raise ConfigError(f"world must be a table or one of {', '.join(WORLD_KINDS)}; "
+                          f"got {world!r}")
+    else:
+        world = dict(world)
+    if missing_world_kind is not None and "kind" not in world:
+        world["kind"] = missing_world_kind
+    kind = overrides.pop("world", None)
+    dem_dir = overrides.pop("dem_dir", None)
+    if kind is not None:
+        if not isinstance(kind, str) or kind.strip().lower() not in WORLD_KINDS:
+            raise ConfigError(f"unknown world {kind!r}; accepted: {', '.join(WORLD_KINDS)}")
+        world["kind"] = kind.strip().lower()
+    if dem_dir is not None:
+        world["dem_dir"] = str(dem_dir)
+    if world:
+        data["world"] = world
     data.update({k: v for k, v in overrides.items() if v is not None})
     return ScenarioConfig.from_dict(data)

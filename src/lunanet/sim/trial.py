@@ -8,6 +8,14 @@ detectors on the same trajectories), and a result does not depend on which other
 brightness levels were run with it. :func:`run_trajectory_group` renders each frame's radiance
 once and applies each brightness after, which is how the Monte Carlo runs.
 
+The world is the config's (``config.world.kind``): the real world
+(:func:`lunanet.world.make_world`, GLD100 terrain) or the synthetic one. In the real world the
+whole ground track, grown by the frame's footprint half-width
+(:func:`lunanet.coverage.footprint_margin_deg` at the highest altitude, plus 2 km), stays inside
+the DEM's coverage (:func:`lunanet.orbit.sample_initial_conditions` with ``coverage``); where
+no such orbit exists the error says so. The synthetic world's trajectories are those drawn
+before the world switch, bit for bit.
+
 The sun direction is fixed in the Moon-fixed frame for the ~5 minute arc (the Moon turns by
 0.04 degrees in that time): it is drawn as an elevation and azimuth at the middle of the
 ground track, and each frame sees the local elevation and azimuth of that direction at its
@@ -24,7 +32,8 @@ import numpy as np
 from lunanet import moon
 from lunanet.camera import Camera, nadir_pose
 from lunanet.catalog import load_catalog
-from lunanet.errors import ConfigError
+from lunanet.coverage import footprint_margin_deg, world_coverage, world_info
+from lunanet.errors import ConfigError, GeometryError
 from lunanet.nav.bounds import crater_pcrb
 from lunanet.nav.ekf import EKFConfig
 from lunanet.nav.navigator import Navigator, NavigatorConfig
@@ -38,7 +47,9 @@ __all__ = [
     "make_detector",
     "run_trajectory_group",
     "run_trial",
+    "scenario_world",
     "sun_at",
+    "trial_world_info",
 ]
 
 # Random streams, keyed on [seed, stream]: a new stream never shifts an existing one.
@@ -46,9 +57,18 @@ _ORBIT, _SUN, _IMU, _INIT, _RENDER, _TRUTH_DET, _MATCH = range(7)
 
 
 @lru_cache(maxsize=4)
-def _world(seed: int, position_sigma_m: float, diameter_sigma_frac: float, background: bool):
-    from lunanet.world import World
+def _world(kind: str, seed: int, position_sigma_m: float, diameter_sigma_frac: float,
+           background: bool, dem_dir: str | None):
+    from lunanet.world import World, make_world
 
+    if kind == "real":
+        world = make_world("real", seed=seed, dem_dir=dem_dir)
+        if not background:
+            from lunanet.world import RealWorld
+
+            world = RealWorld(load_catalog(), dem=world.dem, dem_dir=dem_dir, seed=seed,
+                              background=False)
+        return world
     return World(
         load_catalog(),
         seed=seed,
@@ -56,6 +76,19 @@ def _world(seed: int, position_sigma_m: float, diameter_sigma_frac: float, backg
         diameter_sigma_frac=diameter_sigma_frac,
         background=background,
     )
+
+
+def scenario_world(config: ScenarioConfig):
+    """The true world of a scenario (``config.world``), cached per process.
+
+    Raises
+    ------
+    DataNotFoundError
+        The real world and no DEM found (the message lists where it looked).
+    """
+    w = config.world
+    return _world(w.kind, w.seed, w.position_sigma_m, w.diameter_sigma_frac, w.background,
+                  w.dem_dir)
 
 
 _DETECTORS: dict[str, object] = {}
@@ -104,12 +137,31 @@ class TrajectorySetup:
         self.seed = int(seed)
         c = config
         duration = (c.frames - 1) * c.dt_s
-        ic = sample_initial_conditions(
-            np.random.default_rng([seed, _ORBIT]),
-            alt_km_range=(c.orbit.alt_km_min, c.orbit.alt_km_max),
-            max_abs_lat_deg=c.orbit.max_abs_lat_deg,
-            duration_s=duration,
-        )
+        self.camera = Camera(c.camera.width, c.camera.height, c.camera.fov_deg)
+        self.world = scenario_world(c)
+        coverage = world_coverage(self.world)
+        kwargs = {}
+        if coverage is not None:
+            # +2 km: J2 makes the near-circular orbit breathe by well under a kilometre.
+            kwargs = {"coverage": coverage,
+                      "margin_deg": footprint_margin_deg(self.camera, c.orbit.alt_km_max + 2.0)}
+        try:
+            ic = sample_initial_conditions(
+                np.random.default_rng([seed, _ORBIT]),
+                alt_km_range=(c.orbit.alt_km_min, c.orbit.alt_km_max),
+                max_abs_lat_deg=c.orbit.max_abs_lat_deg,
+                duration_s=duration,
+                **kwargs,
+            )
+        except GeometryError as exc:
+            if coverage is None:
+                raise
+            info = self.world.dem.info()
+            raise ConfigError(
+                f"the real world's DEM ({info['source']}, {len(info['files'])} file(s)) is too "
+                f"small for this scenario: {exc}; use fewer frames, lower orbits, a DEM that "
+                "covers more (LUNANET_DEM_DIR or dem_dir), or the synthetic world"
+            ) from None
         r0, v0 = circular_orbit_state(ic)
         self.initial_conditions = ic
         self.trajectory: Trajectory = propagate(r0, v0, n_frames=c.frames, dt=c.dt_s)
@@ -120,7 +172,6 @@ class TrajectorySetup:
         lat, lon, _ = moon.vector_to_latlon(mid)
         east, north, up = moon.enu_frame(lat, lon)
         self.sun_dir = np.cos(el) * (np.sin(az) * east + np.cos(az) * north) + np.sin(el) * up
-        self.camera = Camera(c.camera.width, c.camera.height, c.camera.fov_deg)
         self.poses = [
             nadir_pose(p, v)
             for p, v in zip(self.trajectory.position, self.trajectory.velocity, strict=True)
@@ -141,8 +192,7 @@ class TrajectorySetup:
         else:
             self.x0_position = self.trajectory.position[0].copy()
             self.x0_velocity = self.trajectory.velocity[0].copy()
-        w = c.world
-        self.world = _world(w.seed, w.position_sigma_m, w.diameter_sigma_frac, w.background)
+        self.world_kind = c.world.kind
 
     def render_seed(self, k: int) -> int:
         return int(np.random.default_rng([self.seed, _RENDER, k]).integers(2**31))
@@ -240,6 +290,7 @@ class _Recorder:
             bound_velocity_rms_m_s=bound.velocity_rms_m_s.copy(),
             elapsed_s=self.elapsed,
             meta={
+                "world": s.world_kind,
                 "alt_km": float(s.initial_conditions.alt_km),
                 "sun_elevation_deg_mid": float(
                     sun_at(s.sun_dir, s.trajectory.position[s.config.frames // 2]).elevation_deg
@@ -337,6 +388,12 @@ def run_trajectory_group(
                     )
                     recs[d, b].record(k, est, ids, rad.truth, frame_truth)
         return [recs[p].result() for p in pairs]
+
+
+def trial_world_info(config: ScenarioConfig) -> dict:
+    """The JSON record of a scenario's world: ``world`` and, for the real world, ``terrain``
+    (:func:`lunanet.coverage.world_info`)."""
+    return world_info(scenario_world(config))
 
 
 def run_trial(

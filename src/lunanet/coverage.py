@@ -1,0 +1,186 @@
+"""Where a simulated world has ground: coverage of the real world's DEM, footprint margins.
+
+The synthetic world (:class:`lunanet.world.World`) covers the whole Moon. The real world
+(:class:`lunanet.world.RealWorld`) has terrain only where its elevation model has files
+(``Dem.bounds_deg()``); every frame it renders must lie inside them, footprint included. This
+module answers the questions the simulator and the command line ask about that:
+
+* :func:`world_coverage`: the coverage boxes of a world (``None``: everywhere);
+* :func:`footprint_margin_deg`: the footprint half-width of a nadir frame at an altitude, the
+  margin a ground track or a frame centre must keep from the coverage edge;
+* :func:`frame_covered` / :func:`require_covered`: whether a frame (pose and camera) sees only
+  covered ground, and a clear error when it does not;
+* :func:`touches_lon_bands`: whether a footprint disc reaches into longitude bands kept out
+  of training (the real-imagery test strips);
+* :func:`world_info`: the JSON record every simulating command writes (``world`` and, for the
+  real world, ``terrain`` = ``Dem.info()``: source, folder, files, bounds).
+
+Stage: after :mod:`lunanet.camera` and :mod:`lunanet.world`; used by ``detect``, ``sim`` and
+the command line.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from lunanet import moon
+from lunanet.camera import Camera, Pose, nadir_pose
+from lunanet.errors import ConfigError
+from lunanet.orbit import Box, inside_coverage
+
+__all__ = [
+    "LOWEST_GROUND_M",
+    "footprint_margin_deg",
+    "frame_covered",
+    "frame_ground_latlon",
+    "require_covered",
+    "touches_lon_bands",
+    "world_coverage",
+    "world_info",
+    "world_kind",
+]
+
+LOWEST_GROUND_M: float = -9100.0
+"""Lowest ground on the Moon relative to the 1737.4 km sphere, m (GLD100: -9,064 m in
+Antoniadi crater; ``shared/data/real/README.md``). Footprints are sized for ground this low,
+where a frame sees the most."""
+
+
+def world_kind(world: Any) -> str:
+    """``"real"`` or ``"synthetic"``: the ``kind`` of a world object (``"synthetic"`` when it
+    has none, as for worlds made before the switch)."""
+    return str(getattr(world, "kind", "synthetic"))
+
+
+def world_coverage(world: Any) -> list[Box] | None:
+    """Coverage boxes ``(lat_min, lat_max, lon_min, lon_max)`` (deg) of a world's terrain.
+
+    ``None`` for a world without an elevation model (the synthetic world covers the Moon).
+    """
+    if world_kind(world) != "real":
+        return None
+    return [tuple(float(v) for v in b) for b in world.dem.bounds_deg()]
+
+
+def world_info(world: Any) -> dict[str, Any]:
+    """JSON-ready ``{"world": kind}`` plus, for the real world, ``"terrain": Dem.info()``
+    (``source``, ``dir``, ``files``, ``pixel_m``, ``bounds``, ``left_out``)."""
+    kind = world_kind(world)
+    out: dict[str, Any] = {"world": kind}
+    if kind == "real":
+        out["terrain"] = world.dem.info()
+    return out
+
+
+def footprint_margin_deg(camera: Camera, alt_km: float) -> float:
+    """Footprint half-width of a nadir frame, degrees of arc from the sub-camera point.
+
+    The angle from the sub-camera point to the farthest image corner on ground at
+    :data:`LOWEST_GROUND_M` (:func:`lunanet.catalog.footprint_cone`), for a camera at
+    ``alt_km`` above the 1737.4 km sphere. Attitude about nadir does not change it.
+
+    Parameters
+    ----------
+    camera : Camera
+        Image size and field of view.
+    alt_km : float
+        Altitude above the reference sphere, km (> 0).
+    """
+    from lunanet.catalog import footprint_cone
+
+    if not (np.isfinite(alt_km) and alt_km > 0):
+        raise ConfigError(f"altitude must be a finite number of km > 0; got {alt_km}")
+    r = np.array([moon.RADIUS_M + float(alt_km) * 1e3, 0.0, 0.0])
+    pose = nadir_pose(r, np.array([0.0, 1.0, 0.0]))
+    _, half = footprint_cone(camera, pose, relief_m=LOWEST_GROUND_M)
+    return float(np.degrees(half))
+
+
+def frame_ground_latlon(pose: Pose, camera: Camera, *, per_side: int = 8,
+                        ground_m: float = LOWEST_GROUND_M) -> tuple[np.ndarray, np.ndarray]:
+    """Latitude and east longitude (deg) of the ground seen along a frame's border and centre.
+
+    The rays of ``per_side`` pixels along each image edge (corners included) and of the
+    centre pixel meet the sphere ``R + ground_m``; rays that miss it (above the horizon) are
+    left out. Low ground is seen farthest from the sub-camera point, so this outlines the
+    most ground the frame can see.
+    """
+    w, h = camera.width - 1.0, camera.height - 1.0
+    t = np.linspace(0.0, 1.0, int(per_side))
+    xy = np.concatenate([
+        np.stack([t * w, np.zeros_like(t)], axis=1), np.stack([t * w, np.full_like(t, h)], axis=1),
+        np.stack([np.zeros_like(t), t * h], axis=1), np.stack([np.full_like(t, w), t * h], axis=1),
+        [[w / 2, h / 2]],
+    ])
+    d = camera.pixel_rays(xy) @ pose.R  # camera -> MCMF
+    o = np.asarray(pose.position, dtype=float)
+    rad = moon.RADIUS_M + float(ground_m)
+    b = d @ o
+    disc = b * b - (o @ o - rad * rad)
+    hit = (disc >= 0) & (b < 0)
+    p = o + (-b[hit] - np.sqrt(disc[hit]))[:, None] * d[hit]
+    lat, lon, _ = moon.vector_to_latlon(p)
+    return np.degrees(lat), np.degrees(lon)
+
+
+def frame_covered(world: Any, pose: Pose, camera: Camera) -> bool:
+    """Whether every ground point a frame sees lies in the world's terrain coverage.
+
+    Always true for the synthetic world; for the real world the outline of
+    :func:`frame_ground_latlon` must be inside ``Dem.bounds_deg()``.
+    """
+    boxes = world_coverage(world)
+    if boxes is None:
+        return True
+    lat, lon = frame_ground_latlon(pose, camera)
+    return bool(len(lat)) and bool(np.all(inside_coverage(lat, lon, boxes)))
+
+
+def touches_lon_bands(lat_deg: float, lon_deg: float, margin_deg: float,
+                      bands: Any) -> bool:
+    """Whether a footprint disc (centre, radius ``margin_deg``) reaches into longitude bands.
+
+    Parameters
+    ----------
+    lat_deg, lon_deg : float
+        Disc centre, deg.
+    margin_deg : float
+        Disc radius, degrees of arc.
+    bands : sequence of (lon_lo, lon_hi)
+        East-longitude bands, deg (any wrapping).
+    """
+    # Longitude half-width of the disc: wider than its radius away from the equator.
+    c = max(float(np.cos(np.radians(min(abs(lat_deg) + margin_deg, 90.0)))), 1e-9)
+    half = float(np.degrees(np.arcsin(min(1.0, np.sin(np.radians(margin_deg)) / c))))
+    for lo, hi in bands:
+        mid, width = 0.5 * (lo + hi), 0.5 * (hi - lo) + half
+        if abs((lon_deg - mid + 180.0) % 360.0 - 180.0) < width:
+            return True
+    return False
+
+
+def require_covered(world: Any, pose: Pose, camera: Camera) -> None:
+    """Raise :class:`ConfigError` when a frame sees ground outside the world's terrain.
+
+    Nothing to check for the synthetic world. For the real world every ground point of the
+    frame (:func:`frame_covered`) must lie inside the DEM's coverage; the error names the
+    place, the DEM's source, files and bounds, and what to do.
+    """
+    if frame_covered(world, pose, camera):
+        return
+    boxes = world_coverage(world)
+    lat, lon, alt = moon.vector_to_latlon(np.asarray(pose.position, dtype=float))
+    info = world.dem.info()
+    shown = ", ".join(f"lat {b[0]:g}..{b[1]:g} lon {b[2]:g}..{b[3]:g}" for b in boxes[:6])
+    if len(boxes) > 6:
+        shown += ", ..."
+    files = ", ".join(info["files"][:4]) + (", ..." if len(info["files"]) > 4 else "")
+    raise ConfigError(
+        f"the real world's DEM ({info['source']}: {files}) does not cover the ground seen "
+        f"from lat {float(np.degrees(lat)):.4g} deg, lon {float(np.degrees(lon)):.4g} deg, "
+        f"{float(alt) / 1e3:.4g} km; it covers {shown} (deg); choose a place (or a lower "
+        "altitude) inside it, point LUNANET_DEM_DIR (or --dem-dir) at a DEM that covers this "
+        "one, or use --world synthetic"
+    )
