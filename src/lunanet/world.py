@@ -22,6 +22,17 @@ only, so a place looks the same from every frame of every trajectory, and a fram
 the size classes it can resolve (``min_radius_m``), so coarse frames do not pay for invisible
 craters while fine frames still see the same large ones.
 
+Two worlds share this machinery (:func:`make_world` picks one by name):
+
+* ``"synthetic"`` (:class:`World`): the catalog craters perturbed by the catalog error plus the
+  background craters above; the renderer draws every crater from a morphometric profile. Fast,
+  needs no elevation model, the default of the unit tests.
+* ``"real"`` (:class:`RealWorld`): the surface is the GLD100 elevation model (Scholten et al.
+  2012), so the catalog craters are the real ones, with the catalogs' real position and size
+  errors and no artificial perturbation; only craters below what the DEM resolves (``D <
+  subdem_max_diameter_m``, 4 km by default) are added from the same background generator, and
+  :mod:`lunanet.render.real` renders them on top of the DEM relief.
+
 Tiles: size class ``k`` holds diameters ``[D0 2^k, D0 2^(k+1))`` with ``D0 = 250 m`` and lives on
 a latitude-band grid of square-ish tiles of side ``~ 45 D0 2^k`` (about 30 craters per highland
 tile); tile ``(i, j)`` is band ``i`` (equal latitude steps) and longitude cell ``j`` (equal
@@ -39,10 +50,13 @@ secondary crater populations, and crater saturation equilibrium on the Moon, PSS
 Neukum, G., Ivanov, B. A., Hartmann, W. K. (2001), Cratering records in the inner solar system
 in relation to the lunar reference system, Space Sci. Rev. 96, 55-86.
 Wilhelms, D. E. (1987), The geologic history of the Moon, USGS Prof. Paper 1348 (maria).
+Scholten, F. et al. (2012), GLD100: The near-global lunar 100 m raster DTM from LROC WAC stereo
+image data, JGR 117, E00H17.
 """
 
 from __future__ import annotations
 
+import os
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -56,11 +70,17 @@ from lunanet.errors import ConfigError, GeometryError
 
 __all__ = [
     "MARIA",
+    "WORLD_KINDS",
+    "RealWorld",
     "TrueCraters",
     "World",
     "default_world",
+    "make_world",
     "mare_fraction",
 ]
+
+WORLD_KINDS = ("real", "synthetic")
+"""Names accepted by :func:`make_world` (and by ``--world`` / the scenario's ``world``)."""
 
 # Major maria as (name, centre lat deg, centre lon deg, diameter km), after the IAU Gazetteer
 # of Planetary Nomenclature; Oceanus Procellarum and Frigoris are irregular and are drawn as
@@ -268,6 +288,11 @@ class World:
         Give the large Copernican-age craters (:data:`COPERNICAN_CRATERS`) their fresh look.
     superposition : bool
         Thin background craters on young hosts (see Notes).
+    background_max_diameter_m : float
+        Background craters are only kept below this rim diameter, m (> 0; ``inf``: no limit
+        beyond the generator's own 20 km). :class:`RealWorld` uses it to add only craters
+        smaller than the elevation model resolves. The random draws do not depend on it, so a
+        limit only removes craters, it never moves the others.
 
     Notes
     -----
@@ -277,6 +302,9 @@ class World:
     rising linearly to 1; so young craters such as Tycho have clean floors, old ones are
     peppered. Decided per tile, from the host and the tile's seed only.
     """
+
+    kind = "synthetic"
+    """World kind, one of :data:`WORLD_KINDS` (the renderer dispatches on it)."""
 
     def __init__(
         self,
@@ -293,7 +321,13 @@ class World:
         catalog_lat_limit_deg: float = 60.0,
         copernican: bool = True,
         superposition: bool = True,
+        background_max_diameter_m: float = np.inf,
     ) -> None:
+        if not (background_max_diameter_m > 0):  # inf allowed, NaN refused
+            raise ConfigError(
+                f"World background_max_diameter_m must be > 0 m (inf: no limit); "
+                f"got {background_max_diameter_m}"
+            )
         checks = {
             "position_sigma_m": (position_sigma_m, 0.0, 1e5),
             "diameter_sigma_frac": (diameter_sigma_frac, 0.0, 0.499),
@@ -320,6 +354,7 @@ class World:
         self.catalog_lat_limit_deg = float(catalog_lat_limit_deg)
         self.copernican = bool(copernican)
         self.superposition = bool(superposition)
+        self.background_max_diameter_m = float(background_max_diameter_m)
         self._tiles: OrderedDict[tuple[int, int, int], TrueCraters] = OrderedDict()
         self._perturb_catalog()
 
@@ -338,13 +373,19 @@ class World:
         scale = 1.0 + rng.standard_normal(n) * self.diameter_sigma_frac
         scale = np.clip(scale, 0.5, 1.5)
         fresh = _freshness(rng, n)
+        copernican_rows = []
         if self.copernican:
             for lat, lon, d_km in COPERNICAN_CRATERS:
                 dist = np.degrees(np.arccos(np.clip(up @ moon.unit_vector_from_latlon(
                     np.radians(lat), np.radians(lon)), -1, 1)))
                 cand = np.nonzero((dist < 1.0) & (np.abs(cat.diameter_km / d_km - 1) < 0.3))[0]
                 if len(cand):
-                    fresh[cand[np.argmin(dist[cand])]] = 0.97
+                    row = int(cand[np.argmin(dist[cand])])
+                    fresh[row] = 0.97
+                    copernican_rows.append(row)
+        self._copernican_ids = np.asarray(cat.ids, dtype=np.int64)[
+            np.asarray(sorted(copernican_rows), dtype=np.int64)
+        ]
         self._cat_unit = p
         self._cat = TrueCraters(
             p * moon.RADIUS_M,
@@ -362,6 +403,12 @@ class World:
     def catalog_craters(self) -> TrueCraters:
         """Every catalog crater at its true (perturbed) place and size."""
         return self._cat
+
+    @property
+    def copernican_ids(self) -> np.ndarray:
+        """Catalog ids of the :data:`COPERNICAN_CRATERS` found in the catalog (sorted; empty
+        when ``copernican`` is off)."""
+        return self._copernican_ids
 
     # --------------------------------------------------------------- background craters
     def _density_per_m2(self, d_lo: float, d_hi: float) -> float:
@@ -413,7 +460,7 @@ class World:
         in_band = np.abs(np.degrees(lat)) <= self.catalog_lat_limit_deg
         big = diam >= 5e3
         p_keep = np.where(big & in_band, p_keep * self.uncatalogued_fraction, p_keep)
-        p_keep = np.where(diam >= 20e3, 0.0, p_keep)
+        p_keep = np.where((diam >= 20e3) | (diam >= self.background_max_diameter_m), 0.0, p_keep)
         if n and self.superposition:
             p_keep = p_keep * self._host_survival(unit, diam / 2.0)
         keep = keep_u < p_keep
@@ -542,6 +589,8 @@ class World:
             for k in range(_N_CLASSES):
                 if _D0_M * 2 ** (k + 1) / 2.0 < min_radius_m:
                     continue
+                if _D0_M * 2**k >= self.background_max_diameter_m:
+                    break
                 half_k = min(half_angle_rad + reach * _D0_M * 2**k / moon.RADIUS_M, np.pi)
                 for i, j in self._tiles_in_cone(k, float(lat_c), float(lon_c), half_k):
                     t = self._tile(k, i, j)
@@ -561,3 +610,165 @@ class World:
 def default_world(seed: int = 0) -> World:
     """The default :class:`World` for ``seed`` on :func:`~lunanet.catalog.load_catalog` (cached)."""
     return World(load_catalog(), seed=seed)
+
+
+class RealWorld(World):
+    """The real Moon: surface from an elevation model, catalog craters as they really are.
+
+    The catalog craters are the catalog rows unperturbed (``position_sigma_m = 0``,
+    ``diameter_sigma_frac = 0``): the terrain is the DEM, so the difference between a catalog
+    rim and the rim the terrain shows *is* the catalog's real error, and no artificial error is
+    drawn. Below the DEM's resolution the background-crater generator of :class:`World` adds
+    seeded craters smaller than ``subdem_max_diameter_m`` (the only craters the renderer draws
+    from a profile; catalog craters are never redrawn, they are in the DEM).
+
+    Parameters
+    ----------
+    catalog : CraterCatalog
+        The known craters.
+    dem : lunanet.render.dem.Dem, optional
+        The elevation model (heights above the 1737.4 km sphere, m). ``None``: loaded on first
+        use with ``lunanet.render.dem.load_dem(dem_dir)``.
+    dem_dir : str or os.PathLike, optional
+        Folder of the DEM files when ``dem`` is not given (``None``: the usual search,
+        ``$LUNANET_DEM_DIR`` first).
+    seed : int
+        World seed: sub-DEM craters, their degradation states, textures, albedo pattern.
+    background : bool
+        Add the sub-DEM craters.
+    subdem_max_diameter_m : float
+        Largest sub-DEM crater diameter, m (> 0). The 64 px/deg GLD100 (474 m pixels) resolves
+        craters poorly below ~5 km (10 px; see ``shared/data/real/README.md``), and the catalog
+        starts at 5 km, so 4 km (8.4 DEM pixels) adds only craters the DEM cannot show while
+        leaving a small margin below the catalog.
+    truth_min_dem_px : float
+        A catalog crater is in the frame truth only when the DEM resolves its rim: diameter
+        at least this many DEM pixels (10 px = 4.7 km on GLD100, i.e. every catalog crater of
+        the merged Head + Povilaitis catalog, which starts at 5 km).
+    background_n5_per_km2, sfd_slope, mare_density_factor, superposition, copernican
+        As for :class:`World` (the size-frequency law of the sub-DEM craters, their thinning on
+        maria and on young hosts, and which catalog craters get rays).
+
+    Notes
+    -----
+    The world is in the ``world`` stage, left of ``render``; it only *holds* the DEM handle.
+    The DEM reader lives in :mod:`lunanet.render.dem` (it reads GeoTIFFs through
+    :mod:`lunanet.render.mosaic`), so it is imported lazily, when no ``dem`` was given.
+    """
+
+    kind = "real"
+
+    def __init__(
+        self,
+        catalog: CraterCatalog,
+        *,
+        dem=None,
+        dem_dir=None,
+        seed: int = 0,
+        background: bool = True,
+        subdem_max_diameter_m: float = 4000.0,
+        truth_min_dem_px: float = 10.0,
+        background_n5_per_km2: float = 8.4e-4,
+        sfd_slope: float = 2.0,
+        mare_density_factor: float = 0.4,
+        superposition: bool = True,
+        copernican: bool = True,
+    ) -> None:
+        if not (np.isfinite(subdem_max_diameter_m) and subdem_max_diameter_m > 0):
+            raise ConfigError(
+                f"RealWorld subdem_max_diameter_m must be a finite number of metres > 0; "
+                f"got {subdem_max_diameter_m}"
+            )
+        if not (np.isfinite(truth_min_dem_px) and truth_min_dem_px >= 0):
+            raise ConfigError(
+                f"RealWorld truth_min_dem_px must be a number of DEM pixels >= 0; "
+                f"got {truth_min_dem_px}"
+            )
+        super().__init__(
+            catalog,
+            seed=seed,
+            position_sigma_m=0.0,
+            diameter_sigma_frac=0.0,
+            background=background,
+            background_n5_per_km2=background_n5_per_km2,
+            sfd_slope=sfd_slope,
+            mare_density_factor=mare_density_factor,
+            copernican=copernican,
+            superposition=superposition,
+            background_max_diameter_m=subdem_max_diameter_m,
+        )
+        self.subdem_max_diameter_m = float(subdem_max_diameter_m)
+        self.truth_min_dem_px = float(truth_min_dem_px)
+        self.dem_dir = dem_dir
+        self._dem = dem
+
+    @property
+    def dem(self):
+        """The elevation model (loaded on first use when none was given)."""
+        if self._dem is None:
+            from lunanet.render.dem import load_dem  # render stage: see the class Notes
+
+            self._dem = load_dem(self.dem_dir)
+        return self._dem
+
+    @property
+    def truth_min_diameter_m(self) -> float:
+        """Smallest catalog diameter (m) whose rim the DEM resolves (``truth_min_dem_px``)."""
+        return self.truth_min_dem_px * float(self.dem.pixel_m)
+
+
+_REAL_WORLDS: OrderedDict[tuple[int, str], RealWorld] = OrderedDict()
+"""Real worlds made by :func:`make_world` from a DEM folder, by (seed, folder)."""
+
+
+def make_world(kind: str, *, seed: int = 0, dem_dir=None, dem=None) -> World:
+    """The true world of a simulation, by name.
+
+    Parameters
+    ----------
+    kind : {"real", "synthetic"}
+        ``"real"``: :class:`RealWorld` on the GLD100 DEM (the default scenario's world);
+        ``"synthetic"``: :func:`default_world` (catalog perturbed by the catalog error plus
+        background craters; needs no DEM, the fast default of unit tests).
+    seed : int
+        World seed (>= 0).
+    dem_dir : str or os.PathLike, optional
+        DEM folder for ``"real"`` (``None``: ``$LUNANET_DEM_DIR``, then the usual places);
+        ignored for ``"synthetic"``.
+    dem : lunanet.render.dem.Dem, optional
+        A DEM already loaded (e.g. ``Dem.from_array`` in tests); wins over ``dem_dir``.
+
+    Returns
+    -------
+    World
+        Real worlds made from ``dem_dir`` are cached per ``(seed, dem_dir)``, so repeated
+        calls share the DEM's read cache.
+
+    Raises
+    ------
+    ConfigError
+        Unknown ``kind`` or bad seed.
+    DataNotFoundError
+        ``"real"`` and no DEM found (the message lists where it looked).
+    """
+    name = kind.strip().lower() if isinstance(kind, str) else kind
+    if name not in WORLD_KINDS:
+        raise ConfigError(f"unknown world kind {kind!r}; accepted: {', '.join(WORLD_KINDS)}")
+    if int(seed) != seed or seed < 0:
+        raise ConfigError(f"world seed must be a non-negative integer; got {seed!r}")
+    if name == "synthetic":
+        return default_world(int(seed))
+    if dem is not None:
+        return RealWorld(load_catalog(), dem=dem, seed=int(seed))
+    # The DEM a None dem_dir means depends on $LUNANET_DEM_DIR at the time of the call.
+    key = (int(seed), str(dem_dir) if dem_dir is not None else
+           "$" + os.environ.get("LUNANET_DEM_DIR", ""))
+    hit = _REAL_WORLDS.get(key)
+    if hit is None:
+        from lunanet.render.dem import load_dem  # render stage: see RealWorld's Notes
+
+        hit = RealWorld(load_catalog(), dem=load_dem(dem_dir), dem_dir=dem_dir, seed=int(seed))
+        _REAL_WORLDS[key] = hit
+        if len(_REAL_WORLDS) > 4:
+            _REAL_WORLDS.popitem(last=False)
+    return hit

@@ -2,8 +2,10 @@
 
 ``render_frame(pose, camera, sun, brightness, seed)`` gives a :class:`Frame` (8-bit image, ring
 mask, exact truth); ``render_radiance`` and ``apply_sensor`` split it at the sensor so the
-radiance can be reused across brightness levels. :mod:`lunanet.render.mosaic` (rasterio) is
-imported on its own, not from here.
+radiance can be reused across brightness levels. With ``world=`` a real-terrain world
+(:class:`lunanet.world.RealWorld`) both render the elevation model instead
+(:mod:`lunanet.render.real`), with the same result types. :mod:`lunanet.render.mosaic`
+(rasterio) is imported on its own, not from here.
 """
 
 from lunanet.render.frame import (
@@ -20,6 +22,7 @@ from lunanet.render.frame import (
 from lunanet.render.io import draw_truth, frame_sheet, render_to_files, write_png
 from lunanet.render.mask import draw_rings
 from lunanet.render.photometry import Sun, cast_shadows, lunar_lambert, sun_vector
+from lunanet.render.real import TerrainHits, render_real_radiance, terrain_hits
 from lunanet.render.sensor import SensorModel, apply_sensor
 from lunanet.render.terrain import Morphometry, crater_morphometry, crater_profile
 
@@ -33,6 +36,7 @@ __all__ = [
     "Radiance",
     "SensorModel",
     "Sun",
+    "TerrainHits",
     "apply_sensor",
     "cast_shadows",
     "crater_morphometry",
@@ -44,7 +48,9 @@ __all__ = [
     "pose_over",
     "render_frame",
     "render_radiance",
+    "render_real_radiance",
     "render_to_files",
     "sun_vector",
+    "terrain_hits",
     "write_png",
 ]

@@ -267,6 +267,17 @@ def _validate(pose, camera, sun, mask_width_px, mask_min_radius_px, mask_source)
         raise ConfigError(f"mask_min_radius_px must be a number >= 0; got {mask_min_radius_px}")
 
 
+def _check_options(stray_light, roughness, truth_min_radius_px, seed) -> None:
+    if not (np.isfinite(stray_light) and 0 <= stray_light <= 1):
+        raise ConfigError(f"stray_light must be in [0, 1]; got {stray_light}")
+    if not (np.isfinite(roughness) and roughness >= 0):
+        raise ConfigError(f"roughness must be a finite number >= 0; got {roughness}")
+    if not (np.isfinite(truth_min_radius_px) and truth_min_radius_px >= 0):
+        raise ConfigError(f"truth_min_radius_px must be >= 0; got {truth_min_radius_px}")
+    if int(seed) != seed:
+        raise ConfigError(f"seed must be an integer; got {seed!r}")
+
+
 # ------------------------------------------------------------------------- rendering
 def _crater_homographies(craters: TrueCraters, camera: Camera, pose: Pose):
     """Inverse rim-plane homographies ``H^-1`` (N, 3, 3), up to scale, and a validity mask.
@@ -556,10 +567,16 @@ def _compose_craters(h, imm, craters: TrueCraters, camera, pose, xs, ys, tex=Non
             imm_flat += np.bincount(flat_v, weights=b * fresh, minlength=size).astype(np.float32)
 
 
-def _roughness(tri: TriplanarSampler, mare, gsd, shape):
-    """Multi-octave self-affine roughness (m) on the grid, octaves coarser than 2.5 px."""
+def _roughness(tri: TriplanarSampler, mare, gsd, shape, octaves_m=_ROUGH_OCTAVES_M):
+    """Multi-octave self-affine roughness (m) on the grid, octaves coarser than 2.5 px.
+
+    ``octaves_m`` are wavelengths (m) out of :data:`_ROUGH_OCTAVES_M` (each keeps its own
+    texture phase, so a subset gives the same octaves as the full sum).
+    """
     by_stride: dict[int, np.ndarray] = {}
     for k, lam in enumerate(_ROUGH_OCTAVES_M):
+        if lam not in octaves_m:
+            continue
         lam_px = lam / gsd
         if lam_px < 2.5:
             continue
@@ -623,7 +640,9 @@ def render_radiance(
         Sun elevation and azimuth at the image centre (the sun is at infinity, so its local
         elevation varies across the frame with the Moon's curvature).
     world : World, optional
-        The true world; ``None`` means ``default_world(0)``.
+        The true world; ``None`` means ``default_world(0)``. A real-terrain world
+        (:class:`lunanet.world.RealWorld`, ``world.kind == "real"``) is rendered by
+        :func:`lunanet.render.real.render_real_radiance` with the same options and result.
     seed : int
         Seed of the frame's stray-light gradient (veiling glare, up to ``stray_light`` of the
         reference radiance); the terrain itself depends only on the world and the pose.
@@ -645,15 +664,17 @@ def render_radiance(
     Radiance
     """
     _validate(pose, camera, sun, mask_width_px, mask_min_radius_px, mask_source)
-    if not (np.isfinite(stray_light) and 0 <= stray_light <= 1):
-        raise ConfigError(f"stray_light must be in [0, 1]; got {stray_light}")
-    if not (np.isfinite(roughness) and roughness >= 0):
-        raise ConfigError(f"roughness must be a finite number >= 0; got {roughness}")
-    if not (np.isfinite(truth_min_radius_px) and truth_min_radius_px >= 0):
-        raise ConfigError(f"truth_min_radius_px must be >= 0; got {truth_min_radius_px}")
-    if int(seed) != seed:
-        raise ConfigError(f"seed must be an integer; got {seed!r}")
+    _check_options(stray_light, roughness, truth_min_radius_px, seed)
     world = default_world(0) if world is None else world
+    if getattr(world, "kind", "synthetic") == "real":
+        from lunanet.render.real import render_real_radiance  # real.py imports this module
+
+        return render_real_radiance(
+            pose, camera, sun, world=world, seed=seed, mask_width_px=mask_width_px,
+            mask_min_radius_px=mask_min_radius_px, mask_source=mask_source,
+            truth_min_radius_px=truth_min_radius_px, stray_light=stray_light,
+            roughness=roughness,
+        )
     origin = pose.position
     dist = float(np.linalg.norm(origin))
     nadir_u = origin / dist
