@@ -401,3 +401,29 @@ def test_ransac_affine_degenerate():
     assert model is None and not inl.any()
     with pytest.raises(GeometryError, match="as many"):
         ransac_affine(np.zeros((4, 2)), np.zeros((3, 2)), threshold_px=1.0)
+
+
+# ------------------------------------------------------------------- landmarks at their height
+
+
+def test_prediction_uses_the_catalog_rim_heights(catalog):
+    """Over raised terrain the rims a camera sees are where a catalog with heights predicts
+    them; the catalog on the sphere predicts them smaller and displaced towards the centre."""
+    pose = _pose(1)
+    u = catalog.unit_vectors
+    h = 3000.0 + 1500.0 * np.sin(40.0 * u[:, 0]) * np.cos(30.0 * u[:, 1])
+    lifted = catalog.with_heights(h)
+    idx, ell = _truth(lifted, pose)
+    assert len(idx) >= 20
+    res = match_craters(ell, lifted, CAM, pose, position_sigma_m=100.0)
+    assert res.n_matches == len(idx)
+    assert all(m.catalog_id == int(lifted.ids[idx[m.detection_index]]) for m in res.matches)
+    off = np.array([m.offset_px for m in res.matches])
+    np.testing.assert_allclose(off, 0.0, atol=1e-6)
+    # The same detections against the sphere: the predicted rims are 2-3 % too small and
+    # displaced by the parallax of 1.5-4.5 km at ~100 km range (here 0.7-4 px, 4 craters lost).
+    flat = match_craters(ell, catalog, CAM, pose, position_sigma_m=100.0)
+    off = np.hypot(*np.array([m.offset_px for m in flat.matches]).T)
+    ratio = np.array([m.detection.radius / m.expected.radius for m in flat.matches])
+    assert np.median(off) > 1.5 and np.all(ratio > 1.01)
+    assert flat.n_matches < res.n_matches

@@ -9,7 +9,12 @@ catalog, the camera, the *estimated* camera pose and its position uncertainty. F
    pixels, and projected to their expected ellipses (exact conic projection). For each one the
    Jacobian ``J`` (px/m) of its image centre with respect to the camera position gives the
    predicted centre covariance ``J P J^T + R`` (``P`` the position covariance, ``R`` the detection
-   and catalog-position noise) and the predicted diameter variance.
+   and catalog-position noise) and the predicted diameter variance. The craters are where
+   the catalog puts them (:attr:`lunanet.catalog.CraterCatalog.positions_m`): on the 1737.4 km
+   sphere, or, for a catalog placed on an elevation model
+   (:func:`lunanet.catalog.catalog.catalog_on_dem`), each rim circle at its terrain height;
+   over real terrain that moves and scales the predicted ellipses by the parallax of
+   kilometres of relief (2-3 % of their size, up to a few px at 100 km).
 
 2. **Assignment.** The paper's least-squares cost over centre position and diameter (Downes et
    al. 2020: squared centre distance plus weighted squared diameter difference), here normalised

@@ -268,3 +268,138 @@ def test_damaged_shipped_copy_is_refused(data_dir, tmp_path, monkeypatch):
         find_catalog_file("HeadCraters.csv")
     gz.write_bytes(good)
     assert find_catalog_file("HeadCraters.csv") == gz
+
+
+# -- rim heights (catalog landmarks over real terrain) ---------------------------------------
+
+
+def test_with_heights_moves_the_rims_radially(catalog):
+    from lunanet.errors import GeometryError
+
+    assert catalog.heights_m is None and catalog.min_height_m == 0.0
+    _ = catalog.tree  # computed once, shared by the copies
+    h = np.linspace(-5000.0, 7000.0, len(catalog))
+    lifted = catalog.with_heights(h)
+    assert lifted.tree is catalog.tree and lifted.unit_vectors is catalog.unit_vectors
+    np.testing.assert_array_equal(lifted.ids, catalog.ids)
+    np.testing.assert_allclose(np.linalg.norm(lifted.positions_m, axis=1), moon.RADIUS_M + h,
+                               rtol=0, atol=1e-6)
+    np.testing.assert_allclose(lifted.positions_m / np.linalg.norm(lifted.positions_m, axis=1,
+                                                                   keepdims=True),
+                               catalog.unit_vectors, atol=1e-15)
+    assert lifted.min_height_m == -5000.0
+    # No heights: the sphere, bit for bit.
+    np.testing.assert_array_equal(catalog.with_heights(None).positions_m, catalog.positions_m)
+    np.testing.assert_array_equal(catalog.positions_m, catalog.unit_vectors * moon.RADIUS_M)
+    sub = lifted.subset(np.array([3, 10, 7]))
+    np.testing.assert_array_equal(sub.heights_m, h[[3, 10, 7]])
+    assert catalog.subset(np.array([1, 2])).heights_m is None
+    with pytest.raises(GeometryError, match="one height"):
+        catalog.with_heights(np.zeros(3))
+    with pytest.raises(GeometryError, match="finite"):
+        catalog.with_heights(np.full(len(catalog), np.nan))
+    with pytest.raises(GeometryError, match="50 km"):
+        catalog.with_heights(np.full(len(catalog), 80e3))
+
+
+def _tilted_dem():
+    """Heights 10 m per 0.01 deg of latitude plus 2 m per 0.01 deg of longitude over
+    -10..10 deg latitude, -10..10 deg longitude (bilinear interpolation keeps it exact)."""
+    from lunanet.render.dem import Dem
+
+    step = 0.01
+    lat = 10.0 - (np.arange(2000) + 0.5) * step
+    lon = -10.0 + (np.arange(2000) + 0.5) * step
+    h = 1000.0 * lat[:, None] + 200.0 * lon[None, :]
+    return Dem.from_array(h, lat_max_deg=10.0, lon_min_deg=-10.0, deg_per_px=step)
+
+
+def test_rim_heights_of_a_tilted_plane_and_outside_the_dem():
+    from lunanet.catalog.catalog import CraterCatalog, catalog_on_dem, catalog_rim_heights
+
+    dem = _tilted_dem()
+    lat = np.array([0.0, 3.0, -6.5, 40.0, 9.9])
+    lon = np.array([0.0, -2.0, 7.25, 0.0, 0.0])
+    d_km = np.array([10.0, 30.0, 6.0, 20.0, 20.0])
+    cat = CraterCatalog(lat, lon, d_km, np.ones(5, dtype=np.int8), np.array([""] * 5))
+    h = catalog_rim_heights(cat, dem)
+    # The rim's mean height on a plane is the plane's height at the centre (to the sphere's
+    # curvature over one radius: < 1 m here).
+    np.testing.assert_allclose(h[:3], 1000.0 * lat[:3] + 200.0 * lon[:3], atol=1.0)
+    assert h[3] == 0.0  # no rim point on the DEM: the sphere
+    # Half the rim off the DEM's north edge: the mean of the points on it (south half).
+    assert h[4] < 1000.0 * 9.9 and h[4] > 1000.0 * 9.5
+    assert catalog_rim_heights(cat, dem, fallback_m=-7.0)[3] == -7.0
+    on = catalog_on_dem(cat, dem)
+    assert on is catalog_on_dem(cat, dem)  # cached per (catalog, dem)
+    np.testing.assert_array_equal(on.heights_m, h)
+    assert catalog_on_dem(cat, _tilted_dem()) is not on  # another DEM, another catalog
+
+
+def test_rim_heights_are_the_real_renderer_truth_heights(catalog):
+    """The navigator's landmarks sit where the real-terrain frames put their truth rims."""
+    from lunanet.catalog.catalog import rim_heights_m
+    from lunanet.render.real import _rim_heights
+    from lunanet.world import RealWorld
+
+    dem = _tilted_dem()
+    world = RealWorld(catalog, dem=dem, background=False)
+    near = catalog.query_cone(moon.unit_vector_from_latlon(0.0, 0.0), np.radians(9.0))
+    truth = world.catalog_craters.subset(near)
+    ours = rim_heights_m(dem, catalog.unit_vectors[near], catalog.radii_m[near])
+    np.testing.assert_allclose(ours, _rim_heights(dem, truth, 0.0), rtol=0, atol=1e-6)
+    assert len(near) > 50 and np.ptp(ours) > 1000.0
+
+
+def test_rim_heights_bad_input():
+    from lunanet.catalog.catalog import rim_heights_m
+    from lunanet.errors import GeometryError
+
+    dem = _tilted_dem()
+    up = np.array([[1.0, 0.0, 0.0]])
+    with pytest.raises(GeometryError, match="radii"):
+        rim_heights_m(dem, up, np.array([-1.0]))
+    with pytest.raises(GeometryError, match=r"\(N, 3\)"):
+        rim_heights_m(dem, up[:, :2], np.array([1.0]))
+    with pytest.raises(GeometryError, match="points"):
+        rim_heights_m(dem, up, np.array([1e3]), points=0)
+
+
+def test_visible_craters_with_heights_against_brute_force(catalog):
+    cam = cm.Camera()
+    rng = np.random.default_rng(4)
+    lifted = catalog.with_heights(rng.uniform(-8000.0, 8000.0, len(catalog)))
+    for lat, lon in [(0.0, 0.0), (-20.0, 60.0)]:
+        pose = _pose(lat, lon)
+        idx, ell = visible_craters(lifted, cam, pose, min_diameter_px=4.0)
+        allell = cm.project_craters(cam, pose, lifted.positions_m, lifted.radii_m)
+        facing = np.einsum("ij,ij->i", pose.position - lifted.positions_m,
+                           lifted.unit_vectors) > 0
+        with np.errstate(invalid="ignore"):
+            ok = facing & (2 * allell[:, 2] >= 4.0)
+            ok &= (allell[:, 0] >= -0.5) & (allell[:, 0] <= 255.5)
+            ok &= (allell[:, 1] >= -0.5) & (allell[:, 1] <= 255.5)
+        np.testing.assert_array_equal(np.sort(idx), np.flatnonzero(ok))
+        np.testing.assert_allclose(ell, allell[idx])
+
+
+def test_a_low_crater_in_the_image_corner_is_visible():
+    """A crater 8 km below the sphere seen in the corner lies outside the sphere's footprint
+    cone; the cone is cast on the lowest rim's sphere instead."""
+    from lunanet.catalog.catalog import CraterCatalog, footprint_cone
+
+    cam = cm.Camera()
+    pose = _pose(0.0, 0.0)
+    d = (cam.pixel_rays(np.array([[3.0, 3.0]])) @ pose.R)[0]
+    o, rho = pose.position, moon.RADIUS_M - 8000.0
+    b = o @ d
+    t = -b - np.sqrt(b * b - (o @ o - rho * rho))
+    lat, lon, _ = moon.vector_to_latlon(o + t * d)
+    cat = CraterCatalog(np.degrees([lat]), np.degrees([lon]), np.array([8.0]),
+                        np.ones(1, dtype=np.int8), np.array([""]))
+    up, half = footprint_cone(cam, pose)
+    assert np.arccos(np.clip(cat.unit_vectors[0] @ up, -1, 1)) > half  # outside on the sphere
+    idx, ell = visible_craters(cat.with_heights(np.array([-8000.0])), cam, pose,
+                               min_diameter_px=4.0)
+    assert list(idx) == [0]
+    np.testing.assert_allclose(ell[0, :2], [3.0, 3.0], atol=0.5)

@@ -233,3 +233,47 @@ def test_real_world_matcher_frames_stay_on_the_dem(monkeypatch):
     assert r["n_true_matches"] > 0 and r["correct_match_rate"] is not None
     with pytest.raises(ConfigError, match="held_out"):
         evaluate_matcher(detector="truth", frames=1, source="synthetic", world="real")
+
+
+# -- real world: truth rims and predictions at the terrain height ------------------------------
+
+
+@pytest.fixture(scope="module")
+def plateau_world():
+    """A real world over a generated DEM: 20 x 20 deg of southern highlands raised 3 km."""
+    from lunanet.catalog import load_catalog
+    from lunanet.render.dem import Dem
+    from lunanet.world import RealWorld
+
+    n, step = 400, 0.05
+    lat = -8.0 - (np.arange(n) + 0.5) * step
+    lon = 2.0 + (np.arange(n) + 0.5) * step
+    h = 3000.0 + 400.0 * np.sin(np.radians(lat)[:, None] * 40.0) * np.cos(
+        np.radians(lon)[None, :] * 30.0)
+    dem = Dem.from_array(h, lat_max_deg=-8.0, lon_min_deg=2.0, deg_per_px=step)
+    return RealWorld(load_catalog(), dem=dem, seed=0, background=False, truth_min_dem_px=3.0)
+
+
+def test_synthetic_truth_of_a_real_world_is_at_the_rim_heights(plateau_world):
+    from lunanet.sim.trial import navigation_catalog
+
+    spec = sample_frame_specs(1, 5, region="any", coverage=plateau_world.dem.bounds_deg(),
+                              margin_deg=3.5)[0]
+    ell, cid = synthetic_truth(plateau_world, CAM, spec.pose)
+    cat = navigation_catalog(plateau_world)
+    rows = cid >= 0
+    assert rows.sum() >= 5 and np.median(cat.heights_m[cid[rows]]) > 2500.0
+    want = cm.project_craters(CAM, spec.pose, cat.positions_m[cid[rows]], cat.radii_m[cid[rows]])
+    np.testing.assert_allclose(ell[rows], want, atol=1e-6)
+
+
+def test_real_world_matcher_predicts_at_the_rim_heights(plateau_world, catalog):
+    kw = dict(detector="truth", frames=4, seed=3, pose_error_m=300.0, source="synthetic",
+              region="any", world=plateau_world)
+    r = evaluate_matcher(**kw)
+    assert r["world"] == "real" and r["n_true_matches"] > 20
+    assert r["correct_match_rate"] >= 0.85 and r["false_match_rate"] <= 0.02
+    # The catalog left on the sphere predicts every rim 3 km too low: 2-3 % too small and
+    # displaced by up to a few px, so fewer true matches pass the gates (measured 0.85 vs 1.0).
+    flat = evaluate_matcher(**kw, catalog=catalog)
+    assert flat["correct_match_rate"] < r["correct_match_rate"] - 0.05

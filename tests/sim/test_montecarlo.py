@@ -292,6 +292,7 @@ def test_cli_montecarlo_world_switch(tmp_path, synthetic_default, capsys, monkey
     assert main(args + ["--world", "synthetic"]) == 0
     data = json.loads(js.read_text())
     assert data["world"] == "synthetic" and "terrain" not in data and "runs" in data
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["world"] == "synthetic"
     assert main(args) == 2  # the default (real) world may not resume a synthetic run
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--world synthetic to resume" in err
@@ -300,6 +301,7 @@ def test_cli_montecarlo_world_switch(tmp_path, synthetic_default, capsys, monkey
     assert main(cmd("real") + ["--config", str(toml)]) == 0
     data = json.loads(js.read_text())
     assert data["world"] == "real" and data["terrain"]["source"] == "shipped region"
+    assert json.loads((tmp_path / "real" / "summary.json").read_text())["world"] == "real"
     assert main(args + ["--world", "venus"]) == 2
     assert "venus" in capsys.readouterr().err
 

@@ -32,11 +32,13 @@ angular error towards the image corners). The Jacobian is ``dh/dr = [[1/r_z, 0, 
 [0, 1/r_z, -r_y/r_z^2]]``; with ``A = dh/dr R``, ``dh/dX_F = A``, ``dh/dX_c = -A``,
 ``dh/dV_c = 0``.
 
-A crater matched for the first time is added with its catalog position as the mean and the
-catalog uncertainty as its covariance (no correlation with the rest of the state, since the
-catalog error is independent of the navigation error), and its first measurement is used in the
-same frame. Features stay in the state when they leave the view and are updated again when they
-are seen again; see *Scale* for the optional marginalisation.
+A crater matched for the first time is added with its catalog position as the mean (over real
+terrain, the catalog rim circle at its DEM rim height: see
+:func:`lunanet.catalog.catalog.catalog_on_dem`) and the catalog uncertainty as its covariance
+(no correlation with the rest of the state, since the catalog error is independent of the
+navigation error), and its first measurement is used in the same frame. Features stay in the
+state when they leave the view and are updated again when they are seen again; see *Scale* for
+the optional marginalisation.
 
 Update: each crater's innovation is gated on its own NIS against the chi-square(2) quantile at
 ``gate_probability`` (``-2 ln(1 - p)``, exact for two degrees of freedom), computed from the
@@ -138,7 +140,10 @@ class EKFConfig:
     feature_sigma_horizontal_m : float
         Catalog position uncertainty per horizontal axis of the local tangent plane (m).
     feature_sigma_vertical_m : float
-        Catalog position uncertainty along the local vertical (m).
+        Catalog position uncertainty along the local vertical (m). Over real terrain this is
+        the error of the landmark's DEM rim height (GLD100 heights are good to some tens of
+        metres, Scholten et al. 2012), which the default 100 m covers; a landmark left on the
+        sphere is kilometres off vertically, far outside it.
     gate_probability : float
         Probability mass of the chi-square(2) validation gate on each crater's NIS, in
         ``(0, 1]``; ``1`` disables the gate.

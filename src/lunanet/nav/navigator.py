@@ -103,7 +103,13 @@ class Navigator:
     camera : Camera
         The camera model of the images.
     catalog : CraterCatalog
-        Known craters (e.g. :func:`lunanet.catalog.load_catalog`).
+        Known craters, the landmarks: their :attr:`~lunanet.catalog.CraterCatalog.positions_m`
+        are the matcher's predicted rims and the filter's crater priors. Over real terrain
+        give them their terrain heights (``catalog_on_dem(load_catalog(), dem)``, see
+        :func:`lunanet.catalog.catalog.catalog_on_dem`); left on the 1737.4 km sphere
+        (:func:`lunanet.catalog.load_catalog`) they bias the altitude by the mean terrain
+        height under the track (measured: 2.97 km off after 40 frames over ground averaging
+        -3.3 km, against 33 m with DEM heights).
     detector : Detector
         Anything with ``detect(image) -> list[Ellipse]`` (``lunanet.detect.get_detector``).
     config : NavigatorConfig, optional

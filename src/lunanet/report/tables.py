@@ -211,6 +211,7 @@ def build_summary(config: ScenarioConfig, trials: Sequence[TrialResult]) -> dict
         "brightness": [float(b) for b in config.brightness],
         "standard_brightness": standard_brightness(config.brightness),
         "init": config.init,
+        "world": config.world.kind,
         "trials": len(trials),
         "runs": runs,
         "comparisons": _comparisons(runs),

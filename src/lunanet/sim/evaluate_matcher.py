@@ -38,7 +38,10 @@ measures a detector's noise model for the matcher on training-region frames.
 ``world`` picks the true world: ``"synthetic"`` (the library default, the figures made before
 the world switch) or ``"real"`` (GLD100 terrain; the catalogs' real errors; frames kept inside
 the DEM's coverage, see :mod:`lunanet.detect.evaluate`). The results record it (``world``, and
-``terrain`` for the real world).
+``terrain`` for the real world). Without an explicit ``catalog`` the matcher predicts from the
+world's navigation catalog (:func:`lunanet.sim.trial.navigation_catalog`): in the real world the
+catalog rims at their DEM rim heights, where the real-terrain frames (and the synthetic-source
+truth, :func:`synthetic_truth`) place them.
 """
 
 from __future__ import annotations
@@ -51,7 +54,9 @@ from typing import Any
 import numpy as np
 
 from lunanet import camera as cm
-from lunanet.catalog import CraterCatalog, footprint_cone, load_catalog
+from lunanet import moon
+from lunanet.catalog import CraterCatalog, footprint_cone
+from lunanet.catalog.catalog import rim_heights_m
 from lunanet.errors import ConfigError
 from lunanet.match import MatchConfig, MatchResult, match_craters
 
@@ -120,6 +125,8 @@ def synthetic_truth(world: Any, camera: cm.Camera, pose: cm.Pose, *,
     up, half = footprint_cone(camera, pose)
     gsd = camera.ground_sample_m(pose.altitude_m)
     tc = world.craters_in_cone(up, half * 1.05, min_radius_m=0.5 * min_radius_px * gsd)
+    if getattr(world, "kind", None) == "real":
+        tc = _on_terrain(world, tc)
     ell = cm.project_craters(camera, pose, tc.center_m, tc.radius_m)
     ok = np.isfinite(ell[:, 0])
     with np.errstate(invalid="ignore"):
@@ -127,6 +134,33 @@ def synthetic_truth(world: Any, camera: cm.Camera, pose: cm.Pose, *,
         ok &= (ell[:, 0] >= -0.5) & (ell[:, 0] <= camera.width - 0.5)
         ok &= (ell[:, 1] >= -0.5) & (ell[:, 1] <= camera.height - 0.5)
     return ell[ok], np.asarray(tc.catalog_id, dtype=int)[ok]
+
+
+def _on_terrain(world: Any, tc: Any) -> Any:
+    """A real world's true craters at the terrain height, as :mod:`lunanet.render.real` places
+    its truth: catalog rims at their DEM rim height (:func:`lunanet.catalog.catalog.rim_heights_m`),
+    sub-DEM craters at the DEM height of their centre plus their rim height. Points the DEM
+    does not cover count as height 0."""
+    from lunanet.render.terrain import crater_morphometry
+    from lunanet.world import TrueCraters
+
+    if len(tc) == 0:
+        return tc
+    c = np.asarray(tc.center_m, dtype=float)
+    unit = c / np.linalg.norm(c, axis=1, keepdims=True)
+    is_cat = np.asarray(tc.catalog_id) >= 0
+    h = np.zeros(len(tc))
+    if np.any(is_cat):
+        h[is_cat] = rim_heights_m(world.dem, unit[is_cat], tc.radius_m[is_cat])
+    bg = ~is_cat
+    if np.any(bg):
+        lat = np.degrees(np.arcsin(np.clip(unit[bg, 2], -1.0, 1.0)))
+        lon = np.degrees(np.arctan2(unit[bg, 1], unit[bg, 0]))
+        hc = np.asarray(world.dem.heights_m(lat, lon), dtype=float)
+        rim = crater_morphometry(tc.radius_m[bg], tc.freshness[bg]).rim_m
+        h[bg] = np.where(np.isfinite(hc), hc, 0.0) + rim
+    return TrueCraters(unit * (moon.RADIUS_M + h)[:, None], tc.radius_m, tc.catalog_id,
+                       tc.freshness, tc.uid)
 
 
 def perturb_position(position: np.ndarray, error_m: float, rng: np.random.Generator) -> np.ndarray:
@@ -434,7 +468,6 @@ def calibrate_match_config(
     statistics behind them.
     """
     camera = camera or cm.Camera()
-    catalog = catalog if catalog is not None else load_catalog()
     base = base or MatchConfig()
     name, det_obj = _resolve_detector(detector, seed=seed, truth_noise_px=truth_noise_px,
                                       truth_false_fraction=truth_false_fraction,
@@ -447,6 +480,10 @@ def calibrate_match_config(
     from lunanet.detect.evaluate import frame_limits, frame_world, sample_frame_specs
 
     world = frame_world(world, seed=int(world_seed))
+    if catalog is None:
+        from lunanet.sim.trial import navigation_catalog  # trial imports this module
+
+        catalog = navigation_catalog(world)
     takes_sun = not truth_like and _takes_sun(det_obj)
     res_xy: list[np.ndarray] = []
     ratio: list[float] = []
@@ -549,7 +586,8 @@ def evaluate_matcher(
     world : {"synthetic", "real"} or World
         The true world (see the module docstring).
     camera, catalog, config : optional
-        Camera (default 256 px, 70 deg), catalog (default :func:`load_catalog`), matcher tuning
+        Camera (default 256 px, 70 deg), catalog (default: the world's navigation catalog,
+        :func:`lunanet.sim.trial.navigation_catalog`: on the DEM in the real world), matcher tuning
         (default :class:`MatchConfig`).
     calibrate_frames : int
         When > 0 (and no ``config`` is given), first measure the detector's noise model on that
@@ -617,12 +655,19 @@ def evaluate_matcher_sweep(
         raise ConfigError(f"calibrate_frames must be a whole number >= 0; got "
                           f"{calibrate_frames}")
     camera = camera or cm.Camera()
-    catalog = catalog if catalog is not None else load_catalog()
     name, det_obj = _resolve_detector(detector, seed=seed, truth_noise_px=truth_noise_px,
                                       truth_false_fraction=truth_false_fraction,
                                       truth_drop_fraction=truth_drop_fraction)
     truth_like = _is_truth_like(det_obj)
     source = _resolve_source(source, name, truth_like)
+    from lunanet.coverage import world_info
+    from lunanet.detect.evaluate import frame_limits, frame_world, sample_frame_specs
+
+    world = frame_world(world, seed=int(world_seed))
+    if catalog is None:
+        from lunanet.sim.trial import navigation_catalog  # trial imports this module
+
+        catalog = navigation_catalog(world)
     calibration = None
     if config is None and calibrate_frames > 0:
         config, calibration = calibrate_match_config(
@@ -630,10 +675,6 @@ def evaluate_matcher_sweep(
             source=source, world_seed=world_seed, world=world, camera=camera, catalog=catalog,
         )
     config = config or MatchConfig()
-    from lunanet.coverage import world_info
-    from lunanet.detect.evaluate import frame_limits, frame_world, sample_frame_specs
-
-    world = frame_world(world, seed=int(world_seed))
     specs = sample_frame_specs(int(frames), int(seed), region=region,
                                **frame_limits(world, camera, 120.0, region))
     takes_sun = not truth_like and _takes_sun(det_obj)

@@ -16,6 +16,15 @@ the DEM's coverage (:func:`lunanet.orbit.sample_initial_conditions` with ``cover
 no such orbit exists the error says so. The synthetic world's trajectories are those drawn
 before the world switch, bit for bit.
 
+The navigator's landmarks are the catalog craters as a navigation system that carries the
+world's elevation model would place them (:func:`navigation_catalog`): in the real world each
+catalog rim circle sits at its DEM rim height (:func:`lunanet.catalog.catalog.catalog_on_dem`,
+the mean DEM height of 64 rim points, as the renderer places the truth rims), so the matcher's
+predicted ellipses and the EKF's crater initialisation and prior use the terrain height (the
+bound is evaluated at the frames' truth rims, already there); in the synthetic world the
+catalog stays on the 1737.4 km sphere (heights 0, the world's true craters lie there), bit for
+bit as before.
+
 The sun direction is fixed in the Moon-fixed frame for the ~5 minute arc (the Moon turns by
 0.04 degrees in that time): it is drawn as an elevation and azimuth at the middle of the
 ground track, and each frame sees the local elevation and azimuth of that direction at its
@@ -31,7 +40,8 @@ import numpy as np
 
 from lunanet import moon
 from lunanet.camera import Camera, nadir_pose
-from lunanet.catalog import load_catalog
+from lunanet.catalog import CraterCatalog, load_catalog
+from lunanet.catalog.catalog import catalog_on_dem
 from lunanet.coverage import footprint_margin_deg, world_coverage, world_info
 from lunanet.errors import ConfigError, GeometryError
 from lunanet.nav.bounds import crater_pcrb
@@ -45,6 +55,7 @@ from lunanet.sim.scenario import ScenarioConfig
 __all__ = [
     "TrajectorySetup",
     "make_detector",
+    "navigation_catalog",
     "run_trajectory_group",
     "run_trial",
     "scenario_world",
@@ -89,6 +100,21 @@ def scenario_world(config: ScenarioConfig):
     w = config.world
     return _world(w.kind, w.seed, w.position_sigma_m, w.diameter_sigma_frac, w.background,
                   w.dem_dir)
+
+
+def navigation_catalog(world) -> CraterCatalog:
+    """The catalog the navigator flies with in ``world``.
+
+    Real world (``world.kind == "real"``): the world's catalog with every rim circle at its
+    DEM rim height (:func:`lunanet.catalog.catalog.catalog_on_dem` on ``world.dem``, computed
+    once per catalog and DEM in the process: measured 2.0 s for the 24,520 craters on the
+    full GLD100 with its files in the OS cache, 1.2 s with the DEM's windows already read).
+    Synthetic world: :func:`lunanet.catalog.load_catalog`
+    unchanged (on the sphere, where that world's craters are).
+    """
+    if getattr(world, "kind", "synthetic") == "real":
+        return catalog_on_dem(world.catalog, world.dem)
+    return load_catalog()
 
 
 _DETECTORS: dict[str, object] = {}
@@ -324,7 +350,7 @@ def run_trajectory_group(
         if not detectors or not brightness_levels:
             raise ConfigError("run_trajectory_group needs at least one detector and one brightness")
         setup = TrajectorySetup(config, seed)
-        cat = load_catalog()
+        cat = navigation_catalog(setup.world)
         cam = setup.camera
         pairs = [(d, float(b)) for d in detectors for b in brightness_levels]
         dets = {d: make_detector(d) for d in detectors}
