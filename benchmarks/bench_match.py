@@ -27,15 +27,12 @@ import numpy as np
 
 from lunanet import camera as cm
 from lunanet.catalog import load_catalog
-from lunanet.detect.evaluate import sample_frame_specs
+from lunanet.detect.truth import TruthDetector
 from lunanet.errors import LunaNetError
 from lunanet.match import match_craters
-from lunanet.sim.evaluate_matcher import (
-    TruthDetector,
-    evaluate_matcher_sweep,
-    make_frame,
-    perturb_position,
-)
+from lunanet.protocol import sample_frame_specs
+from lunanet.sim.evaluate_matcher import evaluate_matcher_sweep
+from lunanet.sim.truth import make_frame, perturb_position
 from lunanet.world import default_world
 
 TARGETS = {

@@ -427,3 +427,87 @@ def test_prediction_uses_the_catalog_rim_heights(catalog):
     ratio = np.array([m.detection.radius / m.expected.radius for m in flat.matches])
     assert np.median(off) > 1.5 and np.all(ratio > 1.01)
     assert flat.n_matches < res.n_matches
+
+
+# ------------------------------------------------------------------- per-crater catalog error
+
+
+def test_constant_catalog_sigma_array_equals_the_config_constant(catalog, scene):
+    pose, _, ell = scene
+    rng = np.random.default_rng(4)
+    det = ell.copy()
+    det[:, :2] += rng.normal(0, 0.7, (len(det), 2))
+    est = _shifted(pose, _horizontal(pose, 900.0))
+    a = match_craters(det, catalog, CAM, est, position_sigma_m=900.0, seed=2)
+    b = match_craters(det, catalog, CAM, est, position_sigma_m=900.0, seed=2,
+                      catalog_sigma_m=np.full(len(catalog), MatchConfig().catalog_sigma_m))
+    assert a.n_matches > 10
+    assert [(m.detection_index, m.catalog_id, m.cost, m.residual_px) for m in a.matches] == [
+        (m.detection_index, m.catalog_id, m.cost, m.residual_px) for m in b.matches]
+
+
+def test_per_crater_catalog_sigma_widens_that_craters_gate(catalog, scene):
+    from lunanet.match import predict_craters
+
+    pose, idx, ell = scene
+    cfg = MatchConfig(detection_sigma_px=0.3, catalog_sigma_m=0.0)
+    # The crater's catalog error enters its predicted-centre noise at its own range.
+    sigma = np.zeros(len(catalog))
+    k = int(np.argmax(ell[:, 2]))  # the largest crater of the frame
+    sigma[idx[k]] = 3000.0
+    pred = predict_craters(catalog, CAM, pose, np.zeros((3, 3)), cfg, sigma)
+    j = int(np.flatnonzero(pred.index == idx[k])[0])
+    dist = np.linalg.norm(catalog.positions_m[idx[k]] - pose.position)
+    assert pred.noise_var[j] == pytest.approx(0.3**2 + (3000.0 * CAM.focal_px / dist) ** 2)
+    assert np.all(np.delete(pred.noise_var, j) == pytest.approx(0.3**2))
+    # A detection 4 px off its prediction: rejected under 0.3 px noise, kept when the catalog
+    # says that crater may be 3 km off.
+    det = ell.copy()
+    det[k, 0] += 4.0
+    tight = match_craters(det, catalog, CAM, pose, position_sigma_m=0.0, config=cfg)
+    wide = match_craters(det, catalog, CAM, pose, position_sigma_m=0.0, config=cfg,
+                         catalog_sigma_m=sigma)
+    cid = int(catalog.ids[idx[k]])
+    assert cid not in tight.catalog_ids.tolist()
+    assert cid in wide.catalog_ids.tolist()
+
+
+@pytest.mark.parametrize(
+    "sigma, words",
+    [
+        (np.full(3, 100.0), "one sigma"),
+        ("big", "one sigma"),
+        (None, None),
+    ],
+)
+def test_bad_catalog_sigma(catalog, scene, sigma, words):
+    pose, _, ell = scene
+    if words is None:
+        match_craters(ell, catalog, CAM, pose, position_sigma_m=1.0, catalog_sigma_m=sigma)
+        return
+    with pytest.raises(GeometryError, match=words):
+        match_craters(ell, catalog, CAM, pose, position_sigma_m=1.0, catalog_sigma_m=sigma)
+
+
+def test_negative_or_nan_catalog_sigma(catalog, scene):
+    pose, _, ell = scene
+    for v in (-1.0, np.nan):
+        s = np.full(len(catalog), 100.0)
+        s[5] = v
+        with pytest.raises(GeometryError, match="finite and >= 0"):
+            match_craters(ell, catalog, CAM, pose, position_sigma_m=1.0, catalog_sigma_m=s)
+
+
+def test_ransac_affine_takes_one_threshold_per_pair():
+    rng = np.random.default_rng(0)
+    src = rng.uniform(0, 255, (12, 2))
+    dst = src + [3.0, -2.0]
+    dst[0, 0] += 4.0  # 4 px off the common shift
+    _, inl = ransac_affine(src, dst, threshold_px=1.5)
+    assert not inl[0] and inl[1:].all()
+    _, inl = ransac_affine(src, dst, threshold_px=np.r_[5.0, np.full(11, 1.5)])
+    assert inl.all()
+    with pytest.raises(GeometryError, match="one per pair"):
+        ransac_affine(src, dst, threshold_px=np.ones(3))
+    with pytest.raises(GeometryError, match="positive"):
+        ransac_affine(src, dst, threshold_px=0.0)

@@ -60,3 +60,28 @@ def test_bad_input():
         moon.vector_to_latlon([0.0, 0.0, 0.0])
     with pytest.raises(GeometryError, match="length 3"):
         moon.vector_to_latlon([1.0, 2.0])
+
+
+def test_tangent_axes_are_east_and_north_also_at_the_poles() -> None:
+    lat = np.radians([0.0, 30.0, -60.0])
+    lon = np.radians([10.0, -100.0, 170.0])
+    up = moon.unit_vector_from_latlon(lat, lon)
+    east, north = moon.tangent_axes(up)
+    for k in range(3):
+        enu = moon.enu_frame(lat[k], lon[k])
+        np.testing.assert_allclose(east[k], enu[0], atol=1e-12)
+        np.testing.assert_allclose(north[k], enu[1], atol=1e-12)
+    pe, pn = moon.tangent_axes(np.array([[0.0, 0.0, 1.0]]))
+    np.testing.assert_allclose(pe[0], [0.0, 1.0, 0.0])
+    np.testing.assert_allclose(pn[0], [-1.0, 0.0, 0.0])
+
+
+def test_ray_sphere_hits_misses_and_reference_point() -> None:
+    origin = np.array([moon.RADIUS_M + 100e3, 0.0, 0.0])
+    rays = np.array([[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    pts, hit = moon.ray_sphere(origin, rays, moon.RADIUS_M)
+    assert hit.tolist() == [True, False, False]
+    np.testing.assert_allclose(pts[0], [moon.RADIUS_M, 0.0, 0.0])
+    np.testing.assert_allclose(pts[1], origin)  # closest approach of a tangent-going ray
+    rel, _ = moon.ray_sphere(origin, rays[:1], moon.RADIUS_M, ref=pts[0])
+    np.testing.assert_allclose(rel[0], 0.0, atol=1e-9)

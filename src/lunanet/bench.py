@@ -391,24 +391,23 @@ def match_stage(
 ) -> dict[str, Any]:
     """Time :func:`lunanet.match.match_craters` (catalog prediction included) per frame.
 
-    Detections: the scene's true rims through :class:`lunanet.sim.evaluate_matcher.
-    TruthDetector` (0.75 px centre noise, 20 % false detections), so the figure does not
+    Detections: the scene's true rims through :class:`lunanet.detect.truth.TruthDetector`
+    (0.75 px centre noise, 20 % false detections), so the figure does not
     depend on the state of LunaNet's weights; the estimated position is off by
     ``pose_error_m`` in a random direction, and the matcher is told that sigma.
     """
     from lunanet.camera import Pose
     from lunanet.catalog import load_catalog
+    from lunanet.detect.truth import TruthDetector
     from lunanet.match import match_craters
-    from lunanet.sim.evaluate_matcher import MatchFrame, TruthDetector, perturb_position
+    from lunanet.sim.truth import perturb_position
 
     cat = load_catalog()
     cam = scene.setup.camera
     det = TruthDetector(seed=seed)
     cases = []
     for k, (pose, truth) in enumerate(zip(scene.setup.poses, scene.truths, strict=True)):
-        mf = MatchFrame(pose, np.asarray(truth.ellipses, dtype=float).reshape(-1, 5),
-                        np.asarray(truth.catalog_id, dtype=int).reshape(-1), None)
-        d = det.detect_frame(mf, seed=k, width=cam.width, height=cam.height)
+        d, _ = det.detect_truth(truth.ellipses, seed=k, width=cam.width, height=cam.height)
         est = Pose(perturb_position(pose.position, pose_error_m,
                                     np.random.default_rng([seed, k])), pose.R)
         cases.append((k, d, est))
@@ -433,10 +432,7 @@ def _points_in_view(camera: Any, pose: Any, n: int, rng: np.random.Generator) ->
 
     xy = rng.uniform(5.0, camera.width - 6.0, (n, 2))
     rays = camera.pixel_rays(xy) @ pose.R  # camera frame -> MCMF
-    c = pose.position
-    b = rays @ c
-    t = -b - np.sqrt(b * b - (c @ c - moon.RADIUS_M**2))  # nearest root of |c + t d| = R
-    return c + t[:, None] * rays
+    return moon.ray_sphere(pose.position, rays, moon.RADIUS_M)[0]
 
 
 def ekf_update(
@@ -495,12 +491,14 @@ def nav_step(
     A fresh navigator starts at the true state of the scene's first frame and flies its
     frames in order with the trial's filter settings; the first ``warm_frames`` steps are the
     warm-up (the filter accumulates craters), the next ``repeats`` are timed (the scene needs
-    ``warm_frames + repeats`` frames). A detector named ``"trinary"`` is given each frame's
-    sun azimuth, as in the closed loop. Adds the navigator's own split (``detect_ms``,
-    ``match_ms``, ``update_ms`` medians over the timed frames), the craters in the filter
-    state when timing starts and ends, and the craters detected and fused per timed frame.
+    ``warm_frames + repeats`` frames). A detector that uses the sun (``uses_sun``: trinary) is
+    given each frame's sun azimuth, as in the closed loop. Adds the navigator's own split
+    (``detect_ms``, ``match_ms``, ``update_ms`` medians over the timed frames), the craters in
+    the filter state when timing starts and ends, and the craters detected and fused per timed
+    frame.
     """
     from lunanet.catalog import load_catalog
+    from lunanet.detect import uses_sun
     from lunanet.nav import Navigator
 
     s = scene.setup
@@ -512,7 +510,7 @@ def nav_step(
     estimates: list[Any] = []
     state: dict[str, int] = {}
     frame = iter(range(need))
-    sun = getattr(detector, "name", None) == "trinary"
+    sun = uses_sun(detector)
 
     def step() -> None:
         k = next(frame)

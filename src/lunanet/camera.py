@@ -276,15 +276,8 @@ def conic_to_ellipse(conic: np.ndarray) -> Ellipse:
 
 
 def _tangent_axes(centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """East and north unit vectors at MCMF points ``(N, 3)``, robust at the poles."""
-    up = centers / np.linalg.norm(centers, axis=-1, keepdims=True)
-    east = np.stack([-up[:, 1], up[:, 0], np.zeros(len(up))], axis=-1)
-    ne = np.linalg.norm(east, axis=-1)
-    polar = ne < 1e-12
-    east[polar] = [0.0, 1.0, 0.0]
-    east /= np.linalg.norm(east, axis=-1, keepdims=True)
-    north = np.cross(up, east)
-    return east, north
+    """East and north unit vectors at MCMF points ``(N, 3)`` (:func:`lunanet.moon.tangent_axes`)."""
+    return moon.tangent_axes(centers / np.linalg.norm(centers, axis=-1, keepdims=True))
 
 
 def project_craters(

@@ -1,15 +1,16 @@
 """The ``lunanet`` command. Parses arguments and calls library functions; no logic lives here.
 
 Every computing command takes ``--json PATH`` and ``--quiet``. Errors raised on purpose
-(:class:`lunanet.errors.LunaNetError`) are printed as one line and exit with status 2.
+(:class:`lunanet.errors.LunaNetError`) are printed as one line and exit with status 2. Every
+output (``--json``, ``--overlay``, ``--out``, ``--plot``, ``--mask``, ``--sheet``) is checked
+before the command's work starts and written atomically (:mod:`lunanet.outputs`): never over
+an input, a link, a folder or a device.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -38,21 +39,24 @@ DemDirOpt = typer.Option(None, "--dem-dir", help="Real world: DEM GeoTIFF or fol
                          "the package).")
 
 
-def write_json(path: Path | None, payload: dict[str, Any]) -> None:
-    """Write ``payload`` atomically (temporary file, then rename): never a half-written file."""
+def write_json(path: Path | None, payload: dict[str, Any], *,
+               inputs: tuple[Any, ...] = ()) -> None:
+    """Write ``payload`` as the ``--json`` file: checked and atomic (:mod:`lunanet.outputs`)."""
     if path is None:
         return
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(payload, fh, indent=2, allow_nan=False)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    from lunanet.outputs import write_json as write
+
+    write(path, payload, option="--json", inputs=inputs)
+
+
+def preflight(files: dict[str, Any], *, dirs: dict[str, Any] | None = None,
+              inputs: tuple[Any, ...] = (), suffixes: dict[str, tuple[str, ...]] | None = None
+              ) -> None:
+    """Check every output of a command before its work starts (:func:`lunanet.outputs.preflight`):
+    none is an input, a link, a folder or a device; each location takes files and has room."""
+    from lunanet.outputs import preflight as check
+
+    check(files, dirs=dirs, inputs=inputs, suffixes=suffixes)
 
 
 def print_table(rows: list[tuple[str, Any]], quiet: bool) -> None:
@@ -88,7 +92,9 @@ def catalog_info(
 ) -> None:
     """Counts and coverage of the catalogs found."""
     from lunanet.catalog import load_catalog
+    from lunanet.outputs import inputs_in
 
+    preflight({"--json": json_path}, inputs=_catalog_files(data_dir))
     cat = load_catalog(data_dir)
     head = cat.source == 0
     payload = {
@@ -110,7 +116,7 @@ def catalog_info(
             float(cat.lat_deg[~head].max()),
         ],
     }
-    write_json(json_path, payload)
+    write_json(json_path, payload, inputs=tuple(inputs_in(cat.data_dir, *_CATALOG_GLOBS)))
     print_table(
         [
             ("Head 2010 (>= 20 km)", payload["head2010"]),
@@ -122,20 +128,57 @@ def catalog_info(
     )
 
 
+@app.command("doctor")
+def doctor_cmd(
+    data_dir: Path | None = DataDirOpt,
+    dem_dir: Path | None = DemDirOpt,
+    weights: Path | None = typer.Option(None, "--weights", help="LunaNet weights file to "
+                                        "check (default: the shipped ones)."),
+    verify_dem: bool = typer.Option(False, "--verify-dem", help="Also hash the DEM's pixels "
+                                    "(about a second per GLD100 file)."),
+    json_path: Path | None = JsonOpt,
+    quiet: bool = QuietOpt,
+) -> None:
+    """Check the installation: catalogs, DEM, weights and their checksums, threads, caches.
+    Exit status 2 when a check fails."""
+    from lunanet.doctor import check_installation, doctor_payload
+
+    inputs = (*_catalog_files(data_dir), *_dem_files(dem_dir), weights)
+    preflight({"--json": json_path}, inputs=inputs)
+    checks = check_installation(data_dir=data_dir, dem_dir=dem_dir, weights=weights,
+                                verify_dem=verify_dem)
+    payload = doctor_payload(checks)
+    write_json(json_path, payload, inputs=inputs)
+    if not quiet:
+        width = max(len(c.name) for c in checks)
+        for c in checks:
+            typer.echo(f"{c.status:<4}  {c.name:<{width}}  {c.detail}")
+    if not payload["ok"]:
+        failed = [c.name for c in checks if c.status == "fail"]
+        raise LunaNetError(f"{len(failed)} check(s) failed: {', '.join(failed)} ("
+                           + ("run without --quiet for details)" if quiet else "see above)"))
+
+
 @app.command("detect")
 def detect_cmd(
     image: Path = typer.Argument(..., help="8-bit or 16-bit grayscale PNG or TIFF."),
     detector: str = typer.Option("lunanet", "--detector", help="lunanet or trinary."),
     overlay: Path | None = typer.Option(None, "--overlay", help="Write the rims drawn on the "
                                         "image to this PNG."),
+    weights: Path | None = typer.Option(None, "--weights", help="LunaNet weights file "
+                                        "(default: the shipped ones; verified on load)."),
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
     """Crater rims in an image, as ellipses (x, y, a, b, theta) in pixels."""
     from lunanet.detect import detect_file
+    from lunanet.outputs import IMAGE_SUFFIXES
 
-    payload = detect_file(image, detector, overlay=overlay)
-    write_json(json_path, payload)
+    inputs = (image, weights)
+    preflight({"--json": json_path, "--overlay": overlay}, inputs=inputs,
+              suffixes={"--overlay": IMAGE_SUFFIXES})
+    payload = detect_file(image, detector, overlay=overlay, weights=weights)
+    write_json(json_path, payload, inputs=inputs)
     print_table(
         [
             ("image", payload["image"]),
@@ -158,7 +201,7 @@ def train_cmd(
     batch_size: int = typer.Option(8, "--batch-size", help="128x128 crops per step."),
     width: int = typer.Option(16, "--width", help="U-Net filters at the first level."),
     lr: float = typer.Option(1e-3, "--lr", help="Adam learning rate (cosine decay)."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the data set and of training."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed of the data set and of training."),
     val_every: int = typer.Option(500, "--val-every", help="Validate every N steps."),
     checkpoint_every_s: float = typer.Option(180.0, "--checkpoint-every-s",
                                              help="Seconds between checkpoints."),
@@ -209,9 +252,22 @@ def train_cmd(
     """Build the data set and train the LunaNet U-Net (or, with --export, ship a checkpoint)."""
     from lunanet.detect import train as tr
 
+    inputs = (export, calibrate, init_from, *extra_dataset, *_dem_files(dem_dir))
+    if export is not None:
+        from lunanet.detect.lunanet import DEFAULT_WEIGHTS, checksum_path
+
+        w_out = weights_out if weights_out is not None else DEFAULT_WEIGHTS
+        preflight({"--json": json_path, "--weights-out": w_out,
+                   "--weights-out (.sha256.json)": checksum_path(w_out)}, inputs=inputs)
+    elif calibrate is not None:
+        preflight({"--json": json_path,
+                   "--calibrate (calibration.json)": calibrate.parent / "calibration.json"},
+                  inputs=inputs)
+    else:
+        preflight({"--json": json_path}, dirs={"--out": out}, inputs=inputs)
     if calibrate is not None:
         payload = tr.recalibrate(calibrate, n_frames=calibrate_frames, progress=not quiet)
-        write_json(json_path, payload)
+        write_json(json_path, payload, inputs=inputs)
         def f3(v: float | None) -> str:
             return "-" if v is None else f"{v:.3f}"
 
@@ -222,7 +278,7 @@ def train_cmd(
         return
     if export is not None:
         payload = tr.export_weights(export, weights_out, threshold=threshold)
-        write_json(json_path, payload)
+        write_json(json_path, payload, inputs=inputs)
         print_table([(k, payload[k]) for k in ("path", "sha256", "threshold", "step",
                                                "n_parameters", "size_bytes")], quiet)
         return
@@ -240,7 +296,7 @@ def train_cmd(
     )
     result = tr.train(cfg, resume=resume, progress=not quiet, max_minutes=max_minutes)
     payload = result.to_dict()
-    write_json(json_path, payload)
+    write_json(json_path, payload, inputs=inputs)
     calib = result.calibration or {}
     print_table(
         [
@@ -261,7 +317,7 @@ def train_cmd(
 def evaluate_detector_cmd(
     detector: str = typer.Option(..., "--detector", help="Detector name (lunanet, trinary)."),
     frames: int = typer.Option(40, "--frames", help="Fresh frames to render and score."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the poses, suns and sensor noise."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed of the poses, suns and sensor noise."),
     brightness: float = typer.Option(1.0, "--brightness", help="Scene brightness factor."),
     region: str = typer.Option("held_out", "--region", help="held_out (test places, default), "
                                "train or any."),
@@ -294,6 +350,12 @@ def evaluate_detector_cmd(
     or with --images on real LROC images against catalog or label truth."""
     keys = ["detector", "precision", "recall", "f1", "center_error_px", "radius_error_frac",
             "ms_per_frame", "n_detections", "n_true_positives", "n_eligible", "n_eligible_found"]
+    from lunanet.outputs import IMAGE_SUFFIXES, inputs_in
+
+    inputs = (weights, *_catalog_files(data_dir),
+              *(inputs_in(images, "*.tif", "*.tiff") if images else ()))
+    preflight({"--json": json_path, "--overlay": overlay}, inputs=inputs,
+              suffixes={"--overlay": IMAGE_SUFFIXES})
     if images is not None:
         from lunanet.catalog import load_catalog
         from lunanet.detect.evaluate_real import evaluate_on_images
@@ -304,7 +366,7 @@ def evaluate_detector_cmd(
                                     weights=weights, trinary_params=trinary_params,
                                     progress=not quiet)
         payload = result.to_dict()
-        write_json(json_path, payload)
+        write_json(json_path, payload, inputs=inputs)
         rows = [(k, "-" if payload[k] is None else payload[k])
                 for k in ["images", "n_tiles", "brightness", *keys]]
         rows += [(f"recall r {b['r_min_px']:g}-{b['r_max_px'] or float('inf'):g} px",
@@ -324,14 +386,14 @@ def evaluate_detector_cmd(
                       alt_km_range=(alt_km_min, alt_km_max), give_sun=not estimate_sun,
                       progress=not quiet, world=world)
     payload = result.to_dict()
-    write_json(json_path, payload)
+    write_json(json_path, payload, inputs=inputs)
     print_table([(k, "-" if payload[k] is None else payload[k]) for k in keys], quiet)
 
 
 @app.command("tune-trinary")
 def tune_trinary_cmd(
     frames: int = typer.Option(40, "--frames", help="Training frames (region train)."),
-    seed: int | None = typer.Option(None, "--seed", help="Seed of the tuning frames "
+    seed: int | None = typer.Option(None, "--seed", min=0, help="Seed of the tuning frames "
                                     "(default: the documented one)."),
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
@@ -339,6 +401,7 @@ def tune_trinary_cmd(
     """The trinary detector's parameter search at standard brightness; writes every row."""
     from lunanet.detect import trinary_tune
 
+    preflight({"--json": json_path})
     payload = trinary_tune.tune(frames, trinary_tune.TUNE_SEED if seed is None else seed,
                                 progress=not quiet)
     write_json(json_path, payload)
@@ -349,6 +412,23 @@ def tune_trinary_cmd(
         ("best recall", best["recall"]), ("defaults F1", dflt["f1"]),
         ("seconds", payload["seconds"]),
     ] + [(f"best {k}", v) for k, v in best["params"].items()], quiet)
+
+
+_CATALOG_GLOBS = ("*.csv", "*.csv.gz")
+
+
+def _catalog_files(data_dir: Path | None) -> tuple[Path, ...]:
+    """The catalog files a command reads from ``--data-dir`` (inputs no output may replace)."""
+    from lunanet.outputs import inputs_in
+
+    return tuple(inputs_in(data_dir, *_CATALOG_GLOBS))
+
+
+def _dem_files(dem_dir: Path | None) -> tuple[Path, ...]:
+    """The DEM GeoTIFFs a command reads from ``--dem-dir``."""
+    from lunanet.outputs import inputs_in
+
+    return tuple(inputs_in(dem_dir, "*.tif", "*.tiff"))
 
 
 def _csv(text: str | None, cast: type, option: str) -> tuple | None:
@@ -421,7 +501,7 @@ def montecarlo_cmd(
                                          "lunanet,trinary."),
     brightness: str | None = typer.Option(None, "--brightness", help="Comma-separated levels, "
                                           "e.g. 0.7,1.0,1.3."),
-    seed: int | None = typer.Option(None, "--seed", help="First trajectory seed."),
+    seed: int | None = typer.Option(None, "--seed", min=0, help="First trajectory seed."),
     init: str | None = typer.Option(None, "--init", help="Filter start: truth or perturbed."),
     other_brightness_trajectories: int | None = typer.Option(
         None, "--other-brightness-trajectories",
@@ -439,6 +519,8 @@ def montecarlo_cmd(
 ) -> None:
     """The paper's experiment: every detector x brightness on the same trajectories."""
     from lunanet.sim.scenario import load_config
+
+    preflight({"--json": json_path}, dirs={"--out": out}, inputs=(config, *_dem_files(dem_dir)))
 
     cfg = load_config(config, trajectories=trajectories, frames=frames,
                       detectors=_csv(detectors, str, "--detectors"),
@@ -463,6 +545,7 @@ def demo_cmd(
     from lunanet.sim.montecarlo import demo_config
     from lunanet.sim.trial import trial_world_info
 
+    preflight({"--json": json_path}, dirs={"--out": out}, inputs=_dem_files(dem_dir))
     cfg = demo_config(world=_world_kind(world), dem_dir=dem_dir)
     if not quiet:
         n = cfg.trajectories * len(cfg.detectors) * len(cfg.brightness)
@@ -478,7 +561,8 @@ def demo_cmd(
 def evaluate_matcher_cmd(
     detector: str = typer.Option(..., "--detector", help="truth, lunanet or trinary."),
     frames: int = typer.Option(40, "--frames", help="Fresh frames to simulate and match."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the poses, suns, pose errors, noise."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed of the poses, suns, pose errors, "
+                             "noise."),
     pose_error_m: float = typer.Option(500.0, "--pose-error-m", help="Estimated-position "
                                        "error, m (random direction; also the stated sigma)."),
     brightness: float = typer.Option(1.0, "--brightness", help="Scene brightness factor."),
@@ -506,6 +590,8 @@ def evaluate_matcher_cmd(
     from lunanet.sim.evaluate_matcher import evaluate_matcher
     from lunanet.world import make_world
 
+    preflight({"--json": json_path}, inputs=_dem_files(dem_dir))
+
     config = None if detection_sigma_px is None else MatchConfig(
         detection_sigma_px=detection_sigma_px)
     payload = evaluate_matcher(
@@ -526,7 +612,7 @@ def evaluate_matcher_cmd(
 @app.command("navigate")
 def navigate_cmd(
     detector: str = typer.Option("lunanet", "--detector", help="lunanet, trinary or truth."),
-    seed: int = typer.Option(1, "--seed", help="Trajectory seed."),
+    seed: int = typer.Option(1, "--seed", min=0, help="Trajectory seed."),
     frames: int = typer.Option(120, "--frames", help="Camera frames (dt apart)."),
     init: str = typer.Option("truth", "--init", help="Filter start: truth or perturbed."),
     brightness: float = typer.Option(1.0, "--brightness", help="Image brightness scale."),
@@ -540,8 +626,14 @@ def navigate_cmd(
     quiet: bool = QuietOpt,
 ) -> None:
     """Fly one trajectory closed-loop: render, detect, match, EKF; errors against truth."""
+    from lunanet.outputs import PLOT_SUFFIXES
     from lunanet.sim.scenario import load_config
     from lunanet.sim.trial import run_trial, trial_world_info
+
+    inputs = (config, *_dem_files(dem_dir))
+    # before the flight: a trajectory is not flown to find its results cannot be written
+    preflight({"--json": json_path, "--plot": plot}, inputs=inputs,
+              suffixes={"--plot": PLOT_SUFFIXES})
 
     cfg = load_config(config, frames=frames, init=init, detectors=(detector,),
                       brightness=(brightness,),
@@ -553,7 +645,7 @@ def navigate_cmd(
 
         plot_trial(result, plot)
     payload = {**result.summary(), **info}
-    write_json(json_path, payload)
+    write_json(json_path, payload, inputs=inputs)
     print_table([(k, v) for k, v in result.summary().items()] + _world_rows(info), quiet)
 
 
@@ -565,7 +657,7 @@ def render_cmd(
     sun_el: float = typer.Option(30.0, "--sun-el", help="Sun elevation at the centre, (0, 90]."),
     sun_az: float = typer.Option(90.0, "--sun-az", help="Sun azimuth, degrees from north to east."),
     brightness: float = typer.Option(1.0, "--brightness", help="Radiance scale (0.7/1.0/1.3)."),
-    seed: int = typer.Option(0, "--seed", help="Sensor-noise seed."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Sensor-noise seed."),
     out: Path = typer.Option(..., "--out", help="Frame PNG to write."),
     mask: Path | None = typer.Option(None, "--mask", help="Ring-mask PNG to write (0/255)."),
     sheet: Path | None = typer.Option(None, "--sheet", help="Side-by-side PNG: frame | mask | "
@@ -586,6 +678,9 @@ def render_cmd(
     from lunanet.render.io import render_to_files
     from lunanet.world import make_world
 
+    png = (".png",)
+    preflight({"--out": out, "--mask": mask, "--sheet": sheet, "--json": json_path},
+              inputs=_dem_files(dem_dir), suffixes={"--out": png, "--mask": png, "--sheet": png})
     true_world = make_world(_world_kind(world), dem_dir=dem_dir)
     camera = Camera()
     require_covered(true_world, pose_over(lat, lon, alt_km, heading), camera)
@@ -595,7 +690,7 @@ def render_cmd(
         mask_width_px=mask_width, mask_source=mask_source, world=true_world, camera=camera,
     )
     payload.update(world_info(true_world))
-    write_json(json_path, payload)
+    write_json(json_path, payload, inputs=_dem_files(dem_dir))
     print_table(
         [
             ("size", f"{payload['width']}x{payload['height']}"),
@@ -614,7 +709,7 @@ def bench_cmd(
     quick: bool = typer.Option(False, "--quick", help="Few repeats, under a minute (rough)."),
     threads: str = typer.Option("1,2", "--threads", help="Comma-separated torch/OpenCV thread "
                                 "counts for the detectors and the navigation step."),
-    seed: int = typer.Option(0, "--seed", help="Trajectory seed of the benchmark frames."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Trajectory seed of the benchmark frames."),
     weights: Path | None = typer.Option(None, "--weights", help="LunaNet weights to time "
                                         "(default: the shipped ones)."),
     world: str = typer.Option("synthetic", "--world", help="World of the timed frames: "
@@ -625,9 +720,11 @@ def bench_cmd(
     """Per-stage speed (render, detect, match, EKF update, navigation step) against budgets."""
     from lunanet.bench import format_table, run_benchmarks
 
+    preflight({"--json": json_path}, inputs=(weights,))
+
     payload = run_benchmarks(threads=_csv(threads, int, "--threads"), quick=quick, seed=seed,
                              weights=weights, progress=not quiet, world=_world_kind(world))
-    write_json(json_path, payload)
+    write_json(json_path, payload, inputs=(weights,))
     if not quiet:
         typer.echo(format_table(payload))
 

@@ -115,13 +115,9 @@ def frame_ground_latlon(pose: Pose, camera: Camera, *, per_side: int = 8,
         [[w / 2, h / 2]],
     ])
     d = camera.pixel_rays(xy) @ pose.R  # camera -> MCMF
-    o = np.asarray(pose.position, dtype=float)
-    rad = moon.RADIUS_M + float(ground_m)
-    b = d @ o
-    disc = b * b - (o @ o - rad * rad)
-    hit = (disc >= 0) & (b < 0)
-    p = o + (-b[hit] - np.sqrt(disc[hit]))[:, None] * d[hit]
-    lat, lon, _ = moon.vector_to_latlon(p)
+    pts, hit = moon.ray_sphere(np.asarray(pose.position, dtype=float), d,
+                               moon.RADIUS_M + float(ground_m))
+    lat, lon, _ = moon.vector_to_latlon(pts[hit])
     return np.degrees(lat), np.degrees(lon)
 
 

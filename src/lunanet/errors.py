@@ -12,6 +12,7 @@ __all__ = [
     "ImageError",
     "LunaNetError",
     "ModelError",
+    "OutputError",
 ]
 
 
@@ -41,3 +42,9 @@ class ModelError(LunaNetError):
 
 class ConfigError(LunaNetError, ValueError):
     """A configuration value or command-line option is invalid."""
+
+
+class OutputError(LunaNetError, OSError):
+    """An output path cannot or must not be written (an input of the command, a link, a folder,
+    a device, a read-only or full location); nothing was written. Also an ``OSError``, so code
+    that handled the write's own ``OSError`` still does."""

@@ -63,7 +63,12 @@ catalog, the camera, the *estimated* camera pose and its position uncertainty. F
 
 The noise model (:attr:`MatchConfig.detection_sigma_px`, :attr:`MatchConfig.diameter_sigma_frac`)
 should fit the detector; :func:`lunanet.sim.evaluate_matcher.calibrate_match_config` measures
-it on training-region frames. Cost: one KD-tree cone query and ``O(N M)`` costs for ``N``
+it on training-region frames. The catalog term is one constant
+(:attr:`MatchConfig.catalog_sigma_m`) or, with ``match_craters(..., catalog_sigma_m=...)``, one
+horizontal sigma per catalog crater (the navigator's landmark error model,
+:class:`lunanet.nav.noise.CatalogErrorModel`: over real terrain it grows with the crater, to
+kilometres for the largest), projected at each crater's range; RANSAC then also gives each pair
+an inlier threshold of its own noise. Cost: one KD-tree cone query and ``O(N M)`` costs for ``N``
 detections and ``M`` predicted craters, ``O(K^2)`` for the vote over ``K`` candidate pairs,
 one ``linear_sum_assignment`` and at most ``ransac_max_trials`` vectorised affine hypotheses;
 about 1-3 ms per 256 px frame (``benchmarks/bench_match.py``).
@@ -154,7 +159,9 @@ class MatchConfig:
         RANSAC inliers needed to accept its consensus set.
     ransac_threshold_sigma : float
         RANSAC inlier threshold on the centre residual, in units of the detection and catalog
-        noise ``sqrt(detection_sigma_px^2 + catalog_px^2)`` (floor 1.5 px).
+        noise ``sqrt(detection_sigma_px^2 + catalog_px^2)`` (its median over the frame's
+        predicted craters, floor 1.5 px; with per-crater catalog sigmas, a pair whose own
+        noise is larger gets its own, larger threshold).
     ransac_max_trials : int
         Hypotheses drawn at most; when there are fewer triples, all are tried.
     max_affine_distortion : float
@@ -444,6 +451,26 @@ def position_covariance(position_sigma_m: Any) -> np.ndarray:
     )
 
 
+def _catalog_sigma(value: Any, n: int) -> np.ndarray | None:
+    """Per-crater catalog sigmas (m) validated: ``(n,)`` finite, >= 0; ``None`` stays."""
+    if value is None:
+        return None
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise GeometryError(
+            f"catalog_sigma_m must be None or one sigma (m) per catalog crater; got {value!r}"
+        ) from None
+    if arr.shape != (n,):
+        raise GeometryError(
+            f"catalog_sigma_m must hold one sigma (m) per catalog crater, shape ({n},); got "
+            f"shape {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise GeometryError("catalog_sigma_m must be finite and >= 0 m")
+    return arr
+
+
 # --------------------------------------------------------------------------------------------
 # Prediction
 # --------------------------------------------------------------------------------------------
@@ -476,6 +503,7 @@ def predict_craters(
     pose: Pose,
     cov: np.ndarray,
     cfg: MatchConfig,
+    catalog_sigma_m: np.ndarray | None = None,
 ) -> _Prediction:
     """Expected ellipses and their centre Jacobians for the craters around the estimated pose.
 
@@ -487,6 +515,10 @@ def predict_craters(
     cov : numpy.ndarray, shape (3, 3)
         Position covariance (m^2, MCMF).
     cfg : MatchConfig
+    catalog_sigma_m : numpy.ndarray, shape (len(catalog),), optional
+        Horizontal position error of each catalog crater (m, catalog row order), e.g. from
+        :meth:`lunanet.nav.noise.CatalogErrorModel.catalog_sigma_m`; ``None``:
+        ``cfg.catalog_sigma_m`` for every crater.
     """
     margin = _position_margin_px(camera, pose, cov, cfg)
     sigma_along = float(np.sqrt(max(pose.boresight @ cov @ pose.boresight, 0.0)))
@@ -512,7 +544,8 @@ def predict_craters(
     diam = 2.0 * np.sqrt(ell[:, 2] * ell[:, 3])
     # D ~ f 2 rho / range: dD/dp = D (c - p) / range^2 (moving towards the crater enlarges it).
     djac = (diam / dist**2)[:, None] * rel
-    cat_px = cfg.catalog_sigma_m * f / dist
+    sigma_cat = cfg.catalog_sigma_m if catalog_sigma_m is None else catalog_sigma_m[idx]
+    cat_px = sigma_cat * f / dist
     noise_var = cfg.detection_sigma_px**2 + cat_px**2
     diam_var0 = (cfg.diameter_sigma_frac * diam) ** 2 + cfg.diameter_sigma_px**2
     return _Prediction(idx, ell, diam, jac, djac, noise_var, diam_var0, margin)
@@ -521,6 +554,19 @@ def predict_craters(
 # --------------------------------------------------------------------------------------------
 # Costs
 # --------------------------------------------------------------------------------------------
+
+
+def _centre_covariance(jac: np.ndarray, cov: np.ndarray, noise_var: np.ndarray) -> np.ndarray:
+    """Covariance of predicted crater centres, ``J P J^T + R`` (px^2), shape (M, 2, 2).
+
+    ``jac`` (M, 2, 3) px/m: d(centre)/d(camera position); ``cov`` (3, 3) m^2: the position
+    covariance (prior or posterior); ``noise_var`` (M,) px^2: the detection-centre variance per
+    axis (``R = noise_var I``).
+    """
+    s = np.einsum("mai,ij,mbj->mab", jac, cov, jac)
+    s[:, 0, 0] += noise_var
+    s[:, 1, 1] += noise_var
+    return s
 
 
 def _inv2(s: np.ndarray) -> np.ndarray:
@@ -674,7 +720,7 @@ def ransac_affine(
     src: np.ndarray,
     dst: np.ndarray,
     *,
-    threshold_px: float,
+    threshold_px: float | np.ndarray,
     max_trials: int = 200,
     max_distortion: float | None = None,
     seed: int | np.random.Generator = 0,
@@ -692,8 +738,8 @@ def ransac_affine(
     ----------
     src, dst : array_like, shape (n, 2)
         Expected and detected centres (px).
-    threshold_px : float
-        Inlier threshold on the residual distance (px).
+    threshold_px : float or array_like, shape (n,)
+        Inlier threshold on the residual distance (px), one for all pairs or one per pair.
     max_trials : int
         Largest number of hypotheses.
     max_distortion : float or None
@@ -711,6 +757,10 @@ def ransac_affine(
     n = len(src)
     if n != len(dst):
         raise GeometryError(f"ransac_affine needs as many src as dst points; got {n}, {len(dst)}")
+    thr = np.asarray(threshold_px, dtype=float)
+    if thr.shape not in ((), (n,)) or not np.all(np.isfinite(thr)) or np.any(thr <= 0):
+        raise GeometryError(f"threshold_px must be one positive number or one per pair ({n}); "
+                            f"got shape {thr.shape}")
     if n < 3:
         return None, np.zeros(n, dtype=bool)
     rng = np.random.default_rng(seed)
@@ -743,7 +793,7 @@ def ransac_affine(
         a_lin, t = a_lin[good], t[good]
     pred = np.einsum("tij,nj->tni", a_lin, src) + t[:, None, :]
     res2 = np.sum((pred - dst[None]) ** 2, axis=2)  # (T, n)
-    thr2 = threshold_px**2
+    thr2 = thr**2
     inl = res2 < thr2
     count = inl.sum(axis=1)
     sse = np.where(inl, res2, 0.0).sum(axis=1)
@@ -782,6 +832,286 @@ def _empty_result(n_det: int, pred: _Prediction | None, t0: float, **kw: Any) ->
     return MatchResult(**base)
 
 
+@dataclass(frozen=True, eq=False)
+class _Candidates:
+    """Pairs admissible under the wide (prior) gate: stage 2a of :func:`match_craters`."""
+
+    det_i: np.ndarray  # (K,) detection rows
+    exp_j: np.ndarray  # (K,) predicted-crater rows
+    offsets: np.ndarray  # (K, 2) px, detected minus predicted centre
+    cost: np.ndarray  # (K,) prior cost of each pair
+    c_prior: np.ndarray  # (N, M) prior cost matrix (outside-image detections at _BIG)
+    s_prior: np.ndarray  # (M, 2, 2) px^2, prior predicted-centre covariance
+    n_admissible: int  # admissible pairs before the max_candidates cut
+
+
+@dataclass(frozen=True, eq=False)
+class _Shift:
+    """Outcome of the shift vote: the camera-position error estimate (stage 2b)."""
+
+    dp: np.ndarray  # (3,) m, estimated position error (zero without a usable vote)
+    post: np.ndarray  # (3, 3) m^2, its posterior covariance (the prior without one)
+    supporters: np.ndarray  # candidate indices that support the winning shift
+    support: int  # distinct detections that voted for it
+    ambiguous: bool  # a disjoint shift had as many votes
+
+
+@dataclass(frozen=True, eq=False)
+class _Assignment:
+    """The tight one-to-one assignment after the shift (stage 2c)."""
+
+    shifted: np.ndarray  # (M, 2) px, predicted centres moved by J dp
+    c_post: np.ndarray  # (N, M) posterior cost matrix (inadmissible pairs at _BIG)
+    rows: np.ndarray  # (A,) assigned detection rows
+    cols: np.ndarray  # (A,) their predicted-crater rows
+
+
+@dataclass(frozen=True, eq=False)
+class _Verdict:
+    """Accepted pairs and how they were accepted (stages 3 and the fallback)."""
+
+    rows: np.ndarray  # accepted detection rows
+    cols: np.ndarray  # their predicted-crater rows
+    residual: np.ndarray  # px, detected centre minus mapped (affine) or shifted centre
+    affine: np.ndarray | None  # (2, 3) RANSAC model, None unless method == "ransac"
+    n_inliers: int  # RANSAC inliers (kept when the fallback takes over)
+    method: str  # "ransac", "cluster", "single" or "none"
+    fallback: bool = False
+
+    @classmethod
+    def none(cls, n_inliers: int = 0, fallback: bool = False) -> _Verdict:
+        return cls(np.empty(0, int), np.empty(0, int), np.empty(0), None, n_inliers, "none",
+                   fallback)
+
+
+def _check_inputs(catalog: Any, camera: Any, pose_estimate: Any, config: Any) -> MatchConfig:
+    """Type checks of :func:`match_craters`; returns the config (default when ``None``)."""
+    cfg = MatchConfig() if config is None else config
+    if not isinstance(cfg, MatchConfig):
+        raise ConfigError(f"config must be a MatchConfig; got {type(cfg).__name__}")
+    if not isinstance(camera, Camera):
+        raise GeometryError(f"camera must be a lunanet.camera.Camera; got {type(camera).__name__}")
+    if not isinstance(pose_estimate, Pose):
+        raise GeometryError(
+            f"pose_estimate must be a lunanet.camera.Pose; got {type(pose_estimate).__name__}"
+        )
+    if not isinstance(catalog, CraterCatalog):
+        raise GeometryError(f"catalog must be a CraterCatalog; got {type(catalog).__name__}")
+    return cfg
+
+
+def _outside_image(xy: np.ndarray, camera: Camera) -> np.ndarray:
+    """Whether each centre ``xy`` (n, 2) px lies off the image (beyond the outer pixel edges)."""
+    out = (xy[:, 0] < -0.5) | (xy[:, 0] > camera.width - 0.5)
+    out |= (xy[:, 1] < -0.5) | (xy[:, 1] > camera.height - 0.5)
+    return out
+
+
+def _gate_candidates(
+    det: np.ndarray, det_diam: np.ndarray, pred: _Prediction, cov: np.ndarray,
+    camera: Camera, cfg: MatchConfig,
+) -> _Candidates:
+    """Stage 2a, the wide gate: pairs admissible under the prior position covariance.
+
+    Parameters
+    ----------
+    det : numpy.ndarray, shape (N, 5)
+        Detections (px, rad). ``det_diam`` (N,) their diameters ``2 sqrt(a b)`` (px).
+    pred : _Prediction
+        The predicted craters (:func:`predict_craters`).
+    cov : numpy.ndarray, shape (3, 3)
+        Prior position covariance (m^2).
+    camera : Camera
+    cfg : MatchConfig
+
+    Returns
+    -------
+    _Candidates
+        Pairs whose prior cost is below ``cfg.gate_chi2`` (detections off the image excluded
+        with ``cfg.ignore_outside_image``), at most ``cfg.max_candidates`` of the cheapest, in
+        row-major order.
+    """
+    centers = pred.ellipses[:, :2]
+    s_prior = _centre_covariance(pred.jac, cov, pred.noise_var)
+    dvar_prior = pred.diam_var0 + np.einsum("mi,ij,mj->m", pred.djac, cov, pred.djac)
+    c_prior = _cost_matrix(det, det_diam, centers, pred.diameter_px, _inv2(s_prior), dvar_prior,
+                           cfg.diameter_weight, cfg.diameter_gate_sigma)
+    if cfg.ignore_outside_image:
+        c_prior[_outside_image(det, camera)] = _BIG
+    det_i, exp_j = np.nonzero(c_prior < cfg.gate_chi2)
+    n_admissible = len(det_i)
+    if n_admissible > cfg.max_candidates:
+        keep = np.argsort(c_prior[det_i, exp_j], kind="stable")[: cfg.max_candidates]
+        keep.sort()
+        det_i, exp_j = det_i[keep], exp_j[keep]
+    offsets = det[det_i, :2] - centers[exp_j]
+    return _Candidates(det_i, exp_j, offsets, c_prior[det_i, exp_j], c_prior, s_prior,
+                       n_admissible)
+
+
+def _vote_shift(cands: _Candidates, pred: _Prediction, cov: np.ndarray,
+               cfg: MatchConfig) -> _Shift:
+    """Stage 2b: the candidates vote on one pattern shift; its supporters estimate ``dp``.
+
+    The winning shift (:func:`_vote`), when at least two distinct detections support it and no
+    disjoint shift has as many votes, gives a Kalman estimate of the camera-position error
+    from a one-to-one subset of its supporters, refined twice by re-selecting the candidates
+    within ``cfg.vote_chi2`` of the shift (:func:`_fit_shift`). Otherwise ``dp = 0`` and the
+    prior covariance stands.
+    """
+    det_i, exp_j, offsets = cands.det_i, cands.exp_j, cands.offsets
+    _, agree, support, ambiguous = _vote(
+        offsets, pred.jac[exp_j], pred.noise_var[exp_j], cov, det_i, exp_j, cfg.vote_chi2
+    )
+    dp = np.zeros(3)
+    post = cov
+    supporters = np.empty(0, int)
+    if support >= 2 and not ambiguous:
+        sel = _unique_pairs(cands.cost, det_i, exp_j, agree)
+        for _ in range(2):
+            dp, post = _fit_shift(offsets[sel], pred.jac[exp_j[sel]], pred.noise_var[exp_j[sel]],
+                                  cov)
+            res = offsets - np.einsum("kai,i->ka", pred.jac[exp_j], dp)
+            s_res = _centre_covariance(pred.jac[exp_j], post, pred.noise_var[exp_j])
+            m2 = np.einsum("ka,kab,kb->k", res, _inv2(s_res), res)
+            new_sel = _unique_pairs(m2, det_i, exp_j, m2 < cfg.vote_chi2)
+            if len(new_sel) < 2 or np.array_equal(np.sort(new_sel), np.sort(sel)):
+                break
+            sel = new_sel
+        supporters = sel
+    return _Shift(dp, post, supporters, support, ambiguous)
+
+
+def _assign_pairs(
+    det: np.ndarray, det_diam: np.ndarray, pred: _Prediction, cands: _Candidates,
+    shift: _Shift, camera: Camera, cfg: MatchConfig,
+) -> _Assignment:
+    """Stage 2c: one-to-one assignment under the tight gate, the predictions moved by ``J dp``.
+
+    Costs use the posterior covariance ``J P+ J^T + R``; only pairs admissible under the wide
+    gate may be assigned, and (with ``cfg.ignore_outside_image``) no crater whose shifted
+    centre is off the image. :func:`_gated_assignment` with ``cfg.gate_chi2``.
+    """
+    dp, post = shift.dp, shift.post
+    shifted = pred.ellipses[:, :2] + np.einsum("mai,i->ma", pred.jac, dp)
+    s_post = _centre_covariance(pred.jac, post, pred.noise_var)
+    diam_shift = pred.diameter_px + pred.djac @ dp
+    dvar_post = pred.diam_var0 + np.einsum("mi,ij,mj->m", pred.djac, post, pred.djac)
+    c_post = _cost_matrix(det, det_diam, shifted, diam_shift, _inv2(s_post), dvar_post,
+                          cfg.diameter_weight, cfg.diameter_gate_sigma)
+    # Only pairs admissible under the prior gate may be assigned.
+    allowed = np.full(c_post.shape, False)
+    allowed[cands.det_i, cands.exp_j] = True
+    if cfg.ignore_outside_image:
+        # ... and, like detections, craters whose (shift-corrected) centre is off the image.
+        allowed[:, _outside_image(shifted, camera)] = False
+    c_post = np.where(allowed, c_post, _BIG)
+    rows, cols = _gated_assignment(c_post, cfg.gate_chi2)
+    return _Assignment(shifted, c_post, rows, cols)
+
+
+def _verify_ransac(
+    det: np.ndarray, pred: _Prediction, assign: _Assignment, pose_estimate: Pose,
+    cov: np.ndarray, cfg: MatchConfig, *, per_crater_noise: bool,
+    seed: int | np.random.Generator,
+) -> _Verdict:
+    """Stage 3: affine RANSAC over the assigned pairs; its inliers are accepted.
+
+    Needs ``cfg.min_ransac_pairs`` assigned pairs and ``cfg.min_inliers`` inliers; the
+    hypotheses' distortion bound grows by ``3 sigma / altitude`` of the along-boresight
+    position error; the inlier threshold is ``cfg.ransac_threshold_sigma`` times the frame's
+    median centre noise (floor 1.5 px), per pair at least its own noise when
+    ``per_crater_noise`` (per-crater catalog sigmas). Otherwise ``method == "none"``.
+    """
+    rows, cols = assign.rows, assign.cols
+    if len(rows) < cfg.min_ransac_pairs:
+        return _Verdict.none()
+    centers = pred.ellipses[:, :2]
+    sigma_scale = float(np.sqrt(max(pose_estimate.boresight @ cov @ pose_estimate.boresight,
+                                    0.0))) / pose_estimate.altitude_m
+    # Slack for perspective (non-affine) terms and noise over short baselines.
+    max_dist = cfg.max_affine_distortion + 3.0 * sigma_scale
+    thr = max(1.5, cfg.ransac_threshold_sigma * float(np.sqrt(np.median(pred.noise_var))))
+    if per_crater_noise:
+        # Per-crater catalog errors: a crater whose own noise is larger than the frame's
+        # typical one gets its own, wider inlier threshold.
+        thr = np.maximum(thr, cfg.ransac_threshold_sigma * np.sqrt(pred.noise_var[cols]))
+    affine, inl = ransac_affine(
+        centers[cols], det[rows, :2], threshold_px=thr,
+        max_trials=cfg.ransac_max_trials, max_distortion=max_dist, seed=seed,
+    )
+    n_inliers = int(inl.sum())
+    if affine is None or n_inliers < cfg.min_inliers:
+        return _Verdict.none(n_inliers)
+    acc_rows, acc_cols = rows[inl], cols[inl]
+    mapped = centers[acc_cols] @ affine[:, :2].T + affine[:, 2]
+    residual = np.hypot(*(det[acc_rows, :2] - mapped).T)
+    return _Verdict(acc_rows, acc_cols, residual, affine, n_inliers, "ransac")
+
+
+def _fallback_rule(
+    det: np.ndarray, pred: _Prediction, cands: _Candidates, shift: _Shift,
+    assign: _Assignment, cfg: MatchConfig, *, n_inliers: int,
+) -> _Verdict:
+    """The fallback when RANSAC accepted nothing: the *cluster* or the *single* rule.
+
+    Cluster: the assigned pairs that supported the voted shift, when at least two. Single
+    (``cfg.allow_single``): the frame's only assigned pair, the only wide-gate candidate of its
+    detection and of its crater, prior cost below ``cfg.single_gate_chi2`` and position
+    1-sigma at most ``cfg.single_max_sigma_px``. Residuals against the shifted predictions.
+    ``n_inliers`` (RANSAC's) is carried into the verdict.
+    """
+    rows, cols = assign.rows, assign.cols
+    acc_rows = acc_cols = None
+    method = "none"
+    if len(shift.supporters) >= 2:
+        # Cluster rule: assigned pairs that belong to the voted shift's support.
+        sup = set(zip(cands.det_i[shift.supporters].tolist(),
+                      cands.exp_j[shift.supporters].tolist(), strict=True))
+        keep = np.array([(int(r), int(c)) in sup for r, c in zip(rows, cols, strict=True)])
+        if keep.sum() >= 2:
+            acc_rows, acc_cols = rows[keep], cols[keep]
+            method = "cluster"
+    elif cfg.allow_single and len(rows) == 1:
+        # Single rule: the only admissible pair of its detection and of its crater.
+        r, c = int(rows[0]), int(cols[0])
+        unique = np.sum(cands.det_i == r) == 1 and np.sum(cands.exp_j == c) == 1
+        pose_sigma_px = float(np.sqrt(0.5 * np.trace(cands.s_prior[c]) - pred.noise_var[c]))
+        if (unique and cands.c_prior[r, c] < cfg.single_gate_chi2
+                and pose_sigma_px <= cfg.single_max_sigma_px):
+            acc_rows, acc_cols = np.array([r]), np.array([c])
+            method = "single"
+    if acc_rows is None:
+        return _Verdict.none(n_inliers, fallback=True)
+    residual = np.hypot(*(det[acc_rows, :2] - assign.shifted[acc_cols]).T)
+    return _Verdict(acc_rows, acc_cols, residual, None, n_inliers, method, fallback=True)
+
+
+def _match_records(
+    verdict: _Verdict, det: np.ndarray, given: list[Any] | None, catalog: CraterCatalog,
+    pred: _Prediction, c_post: np.ndarray,
+) -> tuple[Match, ...]:
+    """Stage 4: one :class:`Match` per accepted pair, in detection order."""
+    order = np.argsort(verdict.rows, kind="stable")
+    matches = []
+    for k in order:
+        r, c = int(verdict.rows[k]), int(verdict.cols[k])
+        row = int(pred.index[c])
+        matches.append(
+            Match(
+                detection_index=r,
+                detection=given[r] if given is not None and isinstance(given[r], Ellipse)
+                else Ellipse.from_array(det[r]),
+                catalog_id=int(catalog.ids[row]),
+                expected=Ellipse.from_array(pred.ellipses[c]),
+                residual_px=float(verdict.residual[k]),
+                cost=float(c_post[r, c]),
+                catalog_index=row,
+            )
+        )
+    return tuple(matches)
+
+
 def match_craters(
     detections: Any,
     catalog: CraterCatalog,
@@ -791,8 +1121,14 @@ def match_craters(
     position_sigma_m: float | np.ndarray,
     config: MatchConfig | None = None,
     seed: int | np.random.Generator = 0,
+    catalog_sigma_m: Any = None,
 ) -> MatchResult:
     """Identify detected crater rims as catalog craters, given the estimated camera pose.
+
+    The stages of the module docstring, one function each: :func:`predict_craters`,
+    :func:`_gate_candidates` (wide gate), :func:`_vote_shift` (shift vote and position-error
+    estimate), :func:`_assign_pairs` (tight one-to-one assignment), :func:`_verify_ransac`
+    (affine RANSAC) and, when it accepts nothing, :func:`_fallback_rule` (cluster or single).
 
     Parameters
     ----------
@@ -812,6 +1148,10 @@ def match_craters(
     seed : int or numpy.random.Generator
         Seed of the RANSAC sampling (used only when a frame has more triples than
         ``config.ransac_max_trials``). Same seed, same result.
+    catalog_sigma_m : array_like, shape (len(catalog),), optional
+        Horizontal position error (m) of each catalog crater, in catalog row order (a
+        per-crater model such as :class:`lunanet.nav.noise.CatalogErrorModel`); it replaces
+        ``config.catalog_sigma_m`` in the predicted-centre noise. ``None``: that constant.
 
     Returns
     -------
@@ -826,172 +1166,40 @@ def match_craters(
         ``config`` is not a :class:`MatchConfig`.
     """
     t0 = time.perf_counter()
-    cfg = MatchConfig() if config is None else config
-    if not isinstance(cfg, MatchConfig):
-        raise ConfigError(f"config must be a MatchConfig; got {type(cfg).__name__}")
-    if not isinstance(camera, Camera):
-        raise GeometryError(f"camera must be a lunanet.camera.Camera; got {type(camera).__name__}")
-    if not isinstance(pose_estimate, Pose):
-        raise GeometryError(
-            f"pose_estimate must be a lunanet.camera.Pose; got {type(pose_estimate).__name__}"
-        )
-    if not isinstance(catalog, CraterCatalog):
-        raise GeometryError(f"catalog must be a CraterCatalog; got {type(catalog).__name__}")
+    cfg = _check_inputs(catalog, camera, pose_estimate, config)
     given = list(detections) if isinstance(detections, list | tuple) else None
     det = as_detection_array(detections)
     cov = position_covariance(position_sigma_m)
     n_det = len(det)
+    sigma_cat = _catalog_sigma(catalog_sigma_m, len(catalog))
 
-    pred = predict_craters(catalog, camera, pose_estimate, cov, cfg)
-    n_exp = len(pred.index)
-    if n_det == 0 or n_exp == 0:
+    pred = predict_craters(catalog, camera, pose_estimate, cov, cfg, sigma_cat)
+    if n_det == 0 or len(pred.index) == 0:
         return _empty_result(n_det, pred, t0)
-
     det_diam = 2.0 * np.sqrt(det[:, 2] * det[:, 3])
-    centers = pred.ellipses[:, :2]
-
-    # ---- wide (prior) gate --------------------------------------------------------------
-    s_prior = np.einsum("mai,ij,mbj->mab", pred.jac, cov, pred.jac)
-    s_prior[:, 0, 0] += pred.noise_var
-    s_prior[:, 1, 1] += pred.noise_var
-    dvar_prior = pred.diam_var0 + np.einsum("mi,ij,mj->m", pred.djac, cov, pred.djac)
-    c_prior = _cost_matrix(det, det_diam, centers, pred.diameter_px, _inv2(s_prior), dvar_prior,
-                           cfg.diameter_weight, cfg.diameter_gate_sigma)
-    if cfg.ignore_outside_image:
-        outside = (det[:, 0] < -0.5) | (det[:, 0] > camera.width - 0.5)
-        outside |= (det[:, 1] < -0.5) | (det[:, 1] > camera.height - 0.5)
-        c_prior[outside] = _BIG
-    det_i, exp_j = np.nonzero(c_prior < cfg.gate_chi2)
-    n_cand = len(det_i)
-    if n_cand == 0:
+    cands = _gate_candidates(det, det_diam, pred, cov, camera, cfg)
+    if cands.n_admissible == 0:
         return _empty_result(n_det, pred, t0)
-    if n_cand > cfg.max_candidates:
-        keep = np.argsort(c_prior[det_i, exp_j], kind="stable")[: cfg.max_candidates]
-        keep.sort()
-        det_i, exp_j = det_i[keep], exp_j[keep]
-    offsets = det[det_i, :2] - centers[exp_j]
-    cand_cost = c_prior[det_i, exp_j]
-
-    # ---- shift vote and position-shift estimate ------------------------------------------
-    best, agree, support, ambiguous = _vote(
-        offsets, pred.jac[exp_j], pred.noise_var[exp_j], cov, det_i, exp_j, cfg.vote_chi2
-    )
-    dp = np.zeros(3)
-    post = cov
-    supporters = np.empty(0, int)
-    if support >= 2 and not ambiguous:
-        sel = _unique_pairs(cand_cost, det_i, exp_j, agree)
-        for _ in range(2):
-            dp, post = _fit_shift(offsets[sel], pred.jac[exp_j[sel]], pred.noise_var[exp_j[sel]],
-                                  cov)
-            res = offsets - np.einsum("kai,i->ka", pred.jac[exp_j], dp)
-            s_res = np.einsum("kai,ij,kbj->kab", pred.jac[exp_j], post, pred.jac[exp_j])
-            s_res[:, 0, 0] += pred.noise_var[exp_j]
-            s_res[:, 1, 1] += pred.noise_var[exp_j]
-            m2 = np.einsum("ka,kab,kb->k", res, _inv2(s_res), res)
-            new_sel = _unique_pairs(m2, det_i, exp_j, m2 < cfg.vote_chi2)
-            if len(new_sel) < 2 or np.array_equal(np.sort(new_sel), np.sort(sel)):
-                break
-            sel = new_sel
-        supporters = sel
-
-    # ---- tight assignment ----------------------------------------------------------------
-    shifted = centers + np.einsum("mai,i->ma", pred.jac, dp)
-    s_post = np.einsum("mai,ij,mbj->mab", pred.jac, post, pred.jac)
-    s_post[:, 0, 0] += pred.noise_var
-    s_post[:, 1, 1] += pred.noise_var
-    diam_shift = pred.diameter_px + pred.djac @ dp
-    dvar_post = pred.diam_var0 + np.einsum("mi,ij,mj->m", pred.djac, post, pred.djac)
-    c_post = _cost_matrix(det, det_diam, shifted, diam_shift, _inv2(s_post), dvar_post,
-                          cfg.diameter_weight, cfg.diameter_gate_sigma)
-    # Only pairs admissible under the prior gate may be assigned.
-    allowed = np.full(c_post.shape, False)
-    allowed[det_i, exp_j] = True
-    if cfg.ignore_outside_image:
-        # ... and, like detections, craters whose (shift-corrected) centre is off the image.
-        off = (shifted[:, 0] < -0.5) | (shifted[:, 0] > camera.width - 0.5)
-        off |= (shifted[:, 1] < -0.5) | (shifted[:, 1] > camera.height - 0.5)
-        allowed[:, off] = False
-    c_post = np.where(allowed, c_post, _BIG)
-    rows, cols = _gated_assignment(c_post, cfg.gate_chi2)
-    n_assigned = len(rows)
-
-    accepted_rows = np.empty(0, int)
-    accepted_cols = np.empty(0, int)
-    residual = np.empty(0)
-    affine = None
-    n_inliers = 0
-    method = "none"
-    fallback = False
-    if n_assigned >= cfg.min_ransac_pairs:
-        sigma_scale = float(np.sqrt(max(pose_estimate.boresight @ cov @ pose_estimate.boresight,
-                                        0.0))) / pose_estimate.altitude_m
-        # Slack for perspective (non-affine) terms and noise over short baselines.
-        max_dist = cfg.max_affine_distortion + 3.0 * sigma_scale
-        thr = max(1.5, cfg.ransac_threshold_sigma * float(np.sqrt(np.median(pred.noise_var))))
-        affine, inl = ransac_affine(
-            centers[cols], det[rows, :2], threshold_px=thr,
-            max_trials=cfg.ransac_max_trials, max_distortion=max_dist, seed=seed,
-        )
-        n_inliers = int(inl.sum())
-        if affine is not None and n_inliers >= cfg.min_inliers:
-            accepted_rows, accepted_cols = rows[inl], cols[inl]
-            mapped = centers[accepted_cols] @ affine[:, :2].T + affine[:, 2]
-            residual = np.hypot(*(det[accepted_rows, :2] - mapped).T)
-            method = "ransac"
-        else:
-            affine = None
-    if method == "none" and n_assigned > 0:
-        fallback = True
-        if len(supporters) >= 2:
-            # Cluster rule: assigned pairs that belong to the voted shift's support.
-            sup = set(zip(det_i[supporters].tolist(), exp_j[supporters].tolist(), strict=True))
-            keep = np.array([(int(r), int(c)) in sup for r, c in zip(rows, cols, strict=True)])
-            if keep.sum() >= 2:
-                accepted_rows, accepted_cols = rows[keep], cols[keep]
-                method = "cluster"
-        elif cfg.allow_single and n_assigned == 1:
-            # Single rule: the only admissible pair of its detection and of its crater.
-            r, c = int(rows[0]), int(cols[0])
-            unique = np.sum(det_i == r) == 1 and np.sum(exp_j == c) == 1
-            pose_sigma_px = float(np.sqrt(0.5 * np.trace(s_prior[c]) - pred.noise_var[c]))
-            if (unique and c_prior[r, c] < cfg.single_gate_chi2
-                    and pose_sigma_px <= cfg.single_max_sigma_px):
-                accepted_rows, accepted_cols = np.array([r]), np.array([c])
-                method = "single"
-        if method in ("cluster", "single"):
-            residual = np.hypot(*(det[accepted_rows, :2] - shifted[accepted_cols]).T)
-
-    order = np.argsort(accepted_rows, kind="stable")
-    matches = []
-    for k in order:
-        r, c = int(accepted_rows[k]), int(accepted_cols[k])
-        row = int(pred.index[c])
-        matches.append(
-            Match(
-                detection_index=r,
-                detection=given[r] if given is not None and isinstance(given[r], Ellipse)
-                else Ellipse.from_array(det[r]),
-                catalog_id=int(catalog.ids[row]),
-                expected=Ellipse.from_array(pred.ellipses[c]),
-                residual_px=float(residual[k]),
-                cost=float(c_post[r, c]),
-                catalog_index=row,
-            )
-        )
+    shift = _vote_shift(cands, pred, cov, cfg)
+    assign = _assign_pairs(det, det_diam, pred, cands, shift, camera, cfg)
+    verdict = _verify_ransac(det, pred, assign, pose_estimate, cov, cfg,
+                            per_crater_noise=sigma_cat is not None, seed=seed)
+    if verdict.method == "none" and len(assign.rows) > 0:
+        verdict = _fallback_rule(det, pred, cands, shift, assign, cfg,
+                                n_inliers=verdict.n_inliers)
     return MatchResult(
-        matches=tuple(matches),
+        matches=_match_records(verdict, det, given, catalog, pred, assign.c_post),
         n_detections=n_det,
-        n_expected=n_exp,
-        n_candidates=n_cand,
-        n_assigned=n_assigned,
-        n_inliers=n_inliers,
-        vote_support=support,
-        vote_ambiguous=ambiguous,
-        fallback_used=fallback,
-        method=method,
-        position_shift_m=dp,
-        affine=affine,
+        n_expected=len(pred.index),
+        n_candidates=cands.n_admissible,
+        n_assigned=len(assign.rows),
+        n_inliers=verdict.n_inliers,
+        vote_support=shift.support,
+        vote_ambiguous=shift.ambiguous,
+        fallback_used=verdict.fallback,
+        method=verdict.method,
+        position_shift_m=shift.dp,
+        affine=verdict.affine,
         expected_index=pred.index,
         expected_ellipses=pred.ellipses,
         margin_px=pred.margin_px,

@@ -24,6 +24,8 @@ __all__ = [
     "enu_frame",
     "great_circle_distance",
     "latlon_to_vector",
+    "ray_sphere",
+    "tangent_axes",
     "unit_vector_from_latlon",
     "vector_to_latlon",
 ]
@@ -118,3 +120,56 @@ def great_circle_distance(
     cross = np.linalg.norm(np.cross(u1, u2), axis=-1)
     dot = np.sum(u1 * u2, axis=-1)
     return RADIUS_M * np.arctan2(cross, dot)
+
+
+def tangent_axes(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Local east and north unit vectors at unit radial directions, robust at the poles.
+
+    Parameters
+    ----------
+    up : numpy.ndarray, shape (N, 3)
+        Unit vectors from the Moon's centre (MCMF).
+
+    Returns
+    -------
+    east, north : numpy.ndarray, shape (N, 3)
+        ``east = z x up`` normalised (``+y`` where ``up`` is on the spin axis) and
+        ``north = up x east``; the same convention as :func:`enu_frame`.
+    """
+    east = np.stack([-up[:, 1], up[:, 0], np.zeros(len(up))], axis=-1)
+    polar = np.linalg.norm(east, axis=-1) < 1e-12
+    east[polar] = [0.0, 1.0, 0.0]
+    east /= np.linalg.norm(east, axis=-1, keepdims=True)
+    return east, np.cross(up, east)
+
+
+def ray_sphere(origin: np.ndarray, rays: np.ndarray, radius: float,
+               ref: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest intersections of unit rays from one origin with a sphere about the centre.
+
+    Parameters
+    ----------
+    origin : numpy.ndarray, shape (3,)
+        Where the rays start (MCMF, m), outside the sphere.
+    rays : numpy.ndarray, shape (..., 3)
+        Unit directions (MCMF).
+    radius : float
+        Sphere radius, m (e.g. :data:`RADIUS_M`, or that plus a ground height).
+    ref : numpy.ndarray, shape (3,), optional
+        Return the points relative to this point (default: the Moon's centre), which keeps
+        the digits of nearby points when they are later rounded to float32.
+
+    Returns
+    -------
+    points : numpy.ndarray, shape (..., 3)
+        The hit points (m), less ``ref``; rays that miss get their point of closest approach.
+    hit : numpy.ndarray of bool, shape (...)
+        Rays that meet the sphere in front of the origin.
+    """
+    b = rays @ origin
+    disc = b * b - (float(origin @ origin) - radius * radius)
+    hit = (disc > 0) & (b < 0)
+    t = -b - np.sqrt(np.maximum(disc, 0.0))
+    t = np.where(hit, t, -b)  # closest approach for misses
+    shift = origin if ref is None else origin - ref
+    return rays * t[..., None] + shift, hit

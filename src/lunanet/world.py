@@ -221,14 +221,6 @@ _CACHE_TILES = 4096
 _BIG_CATALOG_RADIUS_M = 30e3  # catalog craters above this are searched by brute force
 
 
-def _tangent_axes(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    east = np.stack([-up[:, 1], up[:, 0], np.zeros(len(up))], axis=-1)
-    polar = np.linalg.norm(east, axis=-1) < 1e-12
-    east[polar] = [0.0, 1.0, 0.0]
-    east /= np.linalg.norm(east, axis=-1, keepdims=True)
-    return east, np.cross(up, east)
-
-
 def _freshness(rng: np.random.Generator, n: int) -> np.ndarray:
     """Degradation states, Beta(1.4, 1.8) (mean 0.44): a population in production-degradation
     equilibrium has craters of every state, more old than fresh (Fassett & Thomson 2014)."""
@@ -364,7 +356,7 @@ class World:
         rng = np.random.default_rng([self.seed, 1])
         n = len(cat)
         up = cat.unit_vectors
-        east, north = _tangent_axes(up)
+        east, north = moon.tangent_axes(up)
         de = rng.standard_normal(n) * self.position_sigma_m
         dn = rng.standard_normal(n) * self.position_sigma_m
         # Move along the sphere: tangent offset then renormalise (offsets << radius).

@@ -1,4 +1,4 @@
-"""Training: frame sampling and held-out places, data sets, loss, resume, export."""
+"""Training: data sets, loss, resume, export (frame sampling: tests/test_protocol.py)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,6 @@ import torch
 
 from lunanet.detect.lunanet import LunaNetDetector, load_weights
 from lunanet.detect.train import (
-    GUARD_DEG,
-    TEST_LON_DEG,
     DatasetConfig,
     RimDataset,
     TrainConfig,
@@ -20,53 +18,10 @@ from lunanet.detect.train import (
     load_dataset,
     make_synthetic_dataset,
     rim_loss,
-    sample_frame_specs,
-    sha256_file,
     train,
 )
 from lunanet.errors import ConfigError, DataNotFoundError, ModelError
-
-
-def _in_band(lon, lo, hi):
-    return np.mod(np.asarray(lon) - lo, 360.0) < (hi - lo)
-
-
-def test_training_frames_never_touch_the_held_out_band() -> None:
-    specs = sample_frame_specs(2000, seed=5)
-    lon = np.array([s.lon_deg for s in specs])
-    lat = np.array([s.lat_deg for s in specs])
-    lo, hi = TEST_LON_DEG
-    assert not np.any(_in_band(lon, lo - GUARD_DEG, hi + GUARD_DEG))
-    assert np.all(np.abs(lat) <= 55.0) and np.all((lon >= -180) & (lon < 180))
-    test = sample_frame_specs(200, seed=5, split="test")
-    assert np.all(_in_band([s.lon_deg for s in test], lo, hi))
-
-
-def test_the_band_is_the_one_evaluate_detector_holds_out() -> None:
-    ev = pytest.importorskip("lunanet.detect.evaluate")
-    assert tuple(ev.HELD_OUT_LON_DEG) == TEST_LON_DEG
-    assert ev.TRAIN_MARGIN_DEG <= GUARD_DEG
-    lon = np.array([s.lon_deg for s in sample_frame_specs(500, seed=1)])
-    assert not np.any(ev.is_held_out(np.zeros_like(lon), lon, margin_deg=ev.TRAIN_MARGIN_DEG))
-
-
-def test_frame_specs_cover_the_stated_ranges_and_repeat_for_a_seed() -> None:
-    from lunanet.camera import Camera
-
-    cam = Camera()
-    specs = sample_frame_specs(500, seed=2)
-    gsd = np.array([s.alt_m for s in specs]) / cam.focal_px
-    assert gsd.min() >= 150 and gsd.max() <= 1000 and gsd.min() < 180 and gsd.max() > 850
-    el = np.array([s.sun_el_deg for s in specs])
-    assert el.min() >= 10 and el.max() <= 60
-    assert sample_frame_specs(500, seed=2) == specs
-    assert sample_frame_specs(500, seed=3) != specs
-    pose = specs[0].pose()
-    assert abs(pose.altitude_m - specs[0].alt_m) < 1e-3
-    with pytest.raises(ConfigError):
-        sample_frame_specs(3, 0, split="validation")
-    with pytest.raises(ConfigError):
-        sample_frame_specs(3, 0, gsd_range_m=(500, 100))
+from lunanet.files import sha256_file
 
 
 def test_dataset_save_load_subset(tmp_path: Path) -> None:

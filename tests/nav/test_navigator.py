@@ -103,3 +103,78 @@ def test_rim_ellipse_centres_are_corrected_to_crater_centres(catalog):
     assert len(est.report.innovations) >= 3
     worst = max(np.hypot(*i.innovation_px) for i in est.report.innovations)
     assert worst < 0.02
+
+
+# -- the catalog landmark error model -----------------------------------------------------------
+
+
+def _fly(catalog, config, frames=8, seed=5):
+    """A few frames of exact-plus-noise projected catalog craters through a navigator."""
+    from lunanet.camera import Ellipse
+
+    tr = _trajectory(seed=seed, frames=frames)
+    cam = Camera()
+    rng = np.random.default_rng(0)
+    x0 = tr.position[0] + rng.normal(0, 300.0, 3)
+    nav = Navigator(cam, catalog, None, config, position=x0, velocity=tr.velocity[0], seed=1)
+    out = []
+    for k in range(len(tr)):
+        pose = nadir_pose(tr.position[k], tr.velocity[k])
+        idx, _ = visible_craters(catalog, cam, pose, min_diameter_px=8.0)
+        ell = project_craters(cam, pose, catalog.positions_m[idx], catalog.radii_m[idx])
+        ell[:, :2] += rng.normal(0, 0.5, (len(ell), 2))
+        accel = tr.acceleration[k - 1] if k else np.zeros(3)
+        out.append(nav.step(None, accel, 2.5, pose.R,
+                            detections=[Ellipse.from_array(e) for e in ell]))
+    return nav, out
+
+
+def test_constant_catalog_error_model_changes_nothing(catalog):
+    from lunanet.nav.noise import CatalogErrorModel
+
+    _, plain = _fly(catalog, NavigatorConfig())
+    nav, model = _fly(catalog, NavigatorConfig(catalog_error=CatalogErrorModel.constant(100.0)))
+    assert nav.catalog_sigma_m.shape == (len(catalog),)
+    assert sum(len(e.accepted_ids) for e in plain) > 10
+    for a, b in zip(plain, model, strict=True):
+        np.testing.assert_array_equal(a.position, b.position)
+        np.testing.assert_array_equal(a.covariance, b.covariance)
+        assert a.accepted_ids == b.accepted_ids
+
+
+def test_catalog_error_model_sets_each_new_crater_prior(catalog, monkeypatch):
+    from lunanet.nav.ekf import CraterEKF, feature_prior_covariance
+    from lunanet.nav.noise import CatalogErrorModel, SourceError
+
+    model = CatalogErrorModel(SourceError(50.0, 0.1), SourceError(20.0, 0.05))
+    cfg = NavigatorConfig(catalog_error=model)
+    seen: list = []
+    real_update = CraterEKF.update
+
+    def spy(self, attitude, observations):
+        obs = list(observations)
+        seen.append([(o.catalog_id, o.covariance_m2, self.has_feature(o.catalog_id))
+                     for o in obs])
+        return real_update(self, attitude, obs)
+
+    monkeypatch.setattr(CraterEKF, "update", spy)
+    nav, _ = _fly(catalog, cfg, frames=3)
+    sig = model.catalog_sigma_m(catalog)
+    new = [(c, cov) for frame in seen for c, cov, known in frame if not known]
+    known = [cov for frame in seen for _, cov, k in frame if k]
+    assert len(new) >= 3 and known  # craters first seen, and craters seen again
+    assert all(cov is None for cov in known)  # a tracked crater needs no prior
+    for c, cov in new:
+        want = feature_prior_covariance(catalog.positions_m[c], sig[c],
+                                        cfg.ekf.feature_sigma_vertical_m)
+        np.testing.assert_array_equal(cov, want)
+    assert len({round(float(sig[c])) for c, _ in new}) > 1  # several sizes, several priors
+    # The filter's own crater covariances follow the priors: bigger prior, bigger posterior.
+    ids = [c for c, _ in new if nav.ekf.has_feature(c)]
+    h = [np.trace(nav.ekf.feature_covariance(c)) for c in ids]
+    assert np.corrcoef(h, sig[ids] ** 2)[0, 1] > 0.9
+
+
+def test_catalog_error_must_be_a_model():
+    with pytest.raises(ConfigError, match="CatalogErrorModel"):
+        NavigatorConfig(catalog_error={"head2010": {"s0_m": 1.0}})

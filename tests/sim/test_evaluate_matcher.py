@@ -1,4 +1,5 @@
-"""Tests of lunanet.sim.evaluate_matcher: truth detector, identities, scoring, the run."""
+"""Tests of lunanet.sim.evaluate_matcher and the simulated truth it scores against
+(lunanet.sim.truth, lunanet.detect.truth): truth detector, identities, scoring, the run."""
 
 from __future__ import annotations
 
@@ -6,21 +7,17 @@ import numpy as np
 import pytest
 
 from lunanet import camera as cm
-from lunanet.detect.evaluate import sample_frame_specs
+from lunanet.detect.truth import TruthDetector
 from lunanet.errors import ConfigError
 from lunanet.match import Match, match_craters
+from lunanet.protocol import sample_frame_specs
 from lunanet.sim.evaluate_matcher import (
-    MatchFrame,
-    TruthDetector,
     calibrate_match_config,
-    detection_truth_ids,
     evaluate_matcher,
     evaluate_matcher_sweep,
-    make_frame,
-    perturb_position,
     score_matches,
-    synthetic_truth,
 )
+from lunanet.sim.truth import detection_truth_ids, make_frame, perturb_position, synthetic_truth
 from lunanet.world import default_world
 
 CAM = cm.Camera()
@@ -61,7 +58,7 @@ def test_truth_detector_noise_drop_false(frame):
     assert 0 < n_false < len(d1)
     assert len(set(o1[o1 >= 0].tolist())) == int(np.sum(o1 >= 0)) < len(origin)
     assert noisy.detect_frame(frame, seed=5)[0] == d1[0]
-    with pytest.raises(ConfigError, match="detect_frame"):
+    with pytest.raises(ConfigError, match="not an image"):
         noisy.detect(np.zeros((256, 256), np.uint8))
     with pytest.raises(ConfigError, match="false_fraction"):
         TruthDetector(false_fraction=1.0)
@@ -147,12 +144,13 @@ def test_evaluate_matcher_counts_wrong_matches():
 
     class Lying:
         name = "truth-shifted"
+        reads_truth = True
 
         def __init__(self):
             self.inner = TruthDetector(seed=0, false_fraction=0.0)
 
-        def detect_frame_with_origin(self, fr: MatchFrame, **kw):
-            dets, origin = self.inner.detect_frame_with_origin(fr, **kw)
+        def detect_truth(self, truth_ellipses, **kw):
+            dets, origin = self.inner.detect_truth(truth_ellipses, **kw)
             # Every rim relabelled to the next one: identities are all wrong.
             return dets, np.roll(origin, 1)
 

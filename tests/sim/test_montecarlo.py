@@ -210,21 +210,6 @@ def test_bad_arguments_and_bad_trial_functions(tmp_path, config):
         run_montecarlo(config, tmp_path / "b", group_fn=too_few, progress=False)
 
 
-def test_missing_run_trial_is_a_clean_error(tmp_path, config, monkeypatch):
-    import importlib
-
-    real = importlib.import_module
-
-    def no_trial(name, *args):
-        if name == "lunanet.sim.trial":
-            raise ModuleNotFoundError(name=name)
-        return real(name, *args)
-
-    monkeypatch.setattr(mc.importlib, "import_module", no_trial)
-    with pytest.raises(LunaNetError, match="not available"):
-        run_montecarlo(config, tmp_path, progress=False)
-
-
 def test_synthetic_trial_is_deterministic_and_shared_per_seed(config):
     a = synthetic_trial(config, "lunanet", 1.0, 3)
     assert trials_equal(a, synthetic_trial(config, "lunanet", 1.0, 3))

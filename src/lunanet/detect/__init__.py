@@ -1,9 +1,11 @@
-"""Crater detectors: the LunaNet U-Net and the trinary-edge baseline, behind one protocol.
+"""Crater detectors behind one protocol and one registry: LunaNet, the trinary baseline, truth.
 
-``get_detector(name)`` builds a detector by name: ``"lunanet"`` (:class:`LunaNetDetector`,
-the shipped weights) or ``"trinary"`` (the baseline of :mod:`lunanet.detect.trinary`).
-Torch is imported only when the LunaNet detector is built. :func:`read_image`,
-:func:`draw_overlay` and :func:`detect_file` are what ``lunanet detect`` runs.
+:func:`get_detector` builds a detector by name (:data:`DETECTOR_NAMES`: ``"lunanet"``, the
+U-Net with the shipped weights; ``"trinary"``, the baseline of :mod:`lunanet.detect.trinary`;
+``"truth"``, the truth pseudo-detector of :mod:`lunanet.detect.truth`) and
+:func:`run_detector` runs any of them on a frame (:mod:`lunanet.detect.registry`). Torch is
+imported only when the LunaNet detector is built. :func:`read_image`, :func:`draw_overlay` and
+:func:`detect_file` are what ``lunanet detect`` runs.
 """
 
 from __future__ import annotations
@@ -16,7 +18,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from lunanet.detect.base import Detector, image_to_float
-from lunanet.errors import ConfigError, ImageError
+from lunanet.detect.registry import (
+    DETECTOR_NAMES,
+    get_detector,
+    reads_truth,
+    run_detector,
+    uses_sun,
+)
+from lunanet.errors import ImageError
+from lunanet.files import write_png
 
 if TYPE_CHECKING:  # pragma: no cover
     from lunanet.detect.lunanet import LunaNetDetector
@@ -30,38 +40,10 @@ __all__ = [
     "get_detector",
     "image_to_float",
     "read_image",
+    "reads_truth",
+    "run_detector",
+    "uses_sun",
 ]
-
-#: Names accepted by :func:`get_detector`.
-DETECTOR_NAMES = ("lunanet", "trinary")
-
-
-def get_detector(name: str, **kwargs: Any) -> Detector:
-    """A detector by name, built with ``kwargs``.
-
-    Parameters
-    ----------
-    name : {"lunanet", "trinary"}
-        ``"lunanet"``: :class:`LunaNetDetector` (keyword arguments go to it, e.g.
-        ``weights=``, ``threshold=``); ``"trinary"``: ``TrinaryEdgeDetector``.
-
-    Raises
-    ------
-    ConfigError
-        For any other name (the message lists the accepted ones).
-    """
-    key = str(name).strip().lower()
-    if key == "lunanet":
-        from lunanet.detect.lunanet import LunaNetDetector
-
-        return LunaNetDetector(**kwargs)
-    if key == "trinary":
-        from lunanet.detect.trinary import TrinaryEdgeDetector
-
-        return TrinaryEdgeDetector(**kwargs)
-    raise ConfigError(
-        f"unknown detector {name!r}; accepted: {', '.join(DETECTOR_NAMES)}"
-    )
 
 
 def read_image(path: str | os.PathLike) -> np.ndarray:
@@ -111,7 +93,8 @@ def draw_overlay(image: np.ndarray, ellipses: list, path: str | os.PathLike | No
 
     ``image`` is 2-D uint8/uint16/float in [0, 1]; 16-bit and float images are stretched to
     8 bits for display. Each :class:`~lunanet.camera.Ellipse` is drawn as a 1-px outline with
-    a dot at its centre. ``path`` (PNG) is written when given.
+    a dot at its centre. ``path`` (a ``.png`` name) is written when given
+    (:func:`lunanet.files.write_png`).
     """
     import cv2
 
@@ -129,27 +112,22 @@ def draw_overlay(image: np.ndarray, ellipses: list, path: str | os.PathLike | No
                     cv2.LINE_AA, shift)
         cv2.circle(bgr, center, int(s), color_bgr, -1, cv2.LINE_AA, shift)
     if path is not None:
-        out = Path(path)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            ok = cv2.imwrite(str(out), bgr)
-        except cv2.error:
-            ok = False
-        if not ok:
-            raise ImageError(f"cannot write the overlay to {out} (use a .png name)")
+        write_png(path, bgr, bgr=True)
     return bgr
 
 
 def detect_file(path: str | os.PathLike, detector: str = "lunanet", *,
-                overlay: str | os.PathLike | None = None) -> dict[str, Any]:
+                overlay: str | os.PathLike | None = None,
+                weights: str | os.PathLike | None = None) -> dict[str, Any]:
     """Read an image file, find crater rims with a named detector, optionally draw them.
 
+    ``weights``: the LunaNet weights file (default: the shipped one; verified on load).
     Returns the ``lunanet detect`` JSON: ``image``, ``detector``, ``width``, ``height``,
     ``detections`` (list of ``{x, y, a, b, theta}``, px and rad), ``n_detections``,
     ``detect_ms`` (the ``detect`` call only) and ``overlay`` (path or None).
     """
     img = read_image(path)
-    det = get_detector(detector)
+    det = get_detector(detector, **({} if weights is None else {"weights": weights}))
     t0 = time.perf_counter()
     found = det.detect(img)
     ms = (time.perf_counter() - t0) * 1e3

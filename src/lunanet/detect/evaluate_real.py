@@ -31,7 +31,6 @@ from the image (``sun_given`` is False).
 
 from __future__ import annotations
 
-import hashlib
 import os
 import time
 from collections.abc import Sequence
@@ -41,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from lunanet.detect.evaluate import timing_summary
 from lunanet.detect.metrics import (
     DetectionScore,
     FrameMatch,
@@ -49,7 +49,9 @@ from lunanet.detect.metrics import (
     match_detections,
     recall_by_radius,
 )
+from lunanet.detect.registry import get_detector, run_detector
 from lunanet.errors import ConfigError, ImageError
+from lunanet.files import sha256_file, write_png
 
 __all__ = [
     "IMAGE_SETS",
@@ -113,27 +115,17 @@ def build_detector(name: str, *, weights: str | os.PathLike | None = None,
     real_images : bool
         Whether the detector is for real images (picks the trinary default).
     """
-    from lunanet.detect import get_detector
-
     key = str(name).strip().lower()
-    if key == "lunanet":
-        if trinary_params is not None:
-            raise ConfigError("trinary parameters were given for the lunanet detector")
-        return get_detector("lunanet", **({} if weights is None else {"weights": weights}))
+    if weights is not None and key != "lunanet":
+        raise ConfigError("--weights applies to the lunanet detector only")
+    if trinary_params is not None and key != "trinary":
+        raise ConfigError(f"trinary parameters were given for the {key} detector")
+    kwargs: dict[str, Any] = {}
+    if weights is not None:
+        kwargs["weights"] = weights
     if key == "trinary":
-        if weights is not None:
-            raise ConfigError("--weights applies to the lunanet detector only")
-        default = TRINARY_REAL_PARAMS if real_images else "synthetic"
-        return get_detector("trinary", params=trinary_params or default)
-    return get_detector(key)  # raises the registry's error for unknown names
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+        kwargs["params"] = trinary_params or (TRINARY_REAL_PARAMS if real_images else "synthetic")
+    return get_detector(key, **kwargs)  # the registry's error for unknown names
 
 
 def load_image_set(
@@ -203,7 +195,7 @@ def load_image_set(
         files = sorted({Path(f.meta["file"]) for f in frames})
         info.update(images=str(folder), truth="catalog rims (Head 2010 + Povilaitis 2018)",
                     catalog_dir=catalog.data_dir, stride_px=int(stride_px), tile_px=256)
-    info["data_files"] = [{"path": str(p), "sha256": _sha256(Path(p))} for p in files]
+    info["data_files"] = [{"path": str(p), "sha256": sha256_file(p)} for p in files]
     return frames, info
 
 
@@ -213,15 +205,6 @@ def _catalog(catalog: Any) -> Any:
     from lunanet.catalog import load_catalog
 
     return load_catalog()
-
-
-def _takes_sun(detector: Any) -> bool:
-    import inspect
-
-    try:
-        return "sun_azimuth_image_rad" in inspect.signature(detector.detect).parameters
-    except (TypeError, ValueError):  # pragma: no cover
-        return False
 
 
 @dataclass(frozen=True, eq=False)
@@ -284,11 +267,7 @@ class RealEvaluation:
         out.update(self.score.to_dict())
         rbr = recall_by_radius(self.matches)
         out.update({
-            "ms_per_frame": float(np.median(ms)) if len(ms) else None,
-            "ms_per_frame_mean": float(np.mean(ms)) if len(ms) else None,
-            "ms_per_frame_p90": float(np.percentile(ms, 90)) if len(ms) else None,
-            "cpu_ms_per_frame": (float(np.median(self.cpu_ms_per_frame))
-                                 if len(self.cpu_ms_per_frame) else None),
+            **timing_summary(ms, self.cpu_ms_per_frame),
             "recall_by_radius_px": rbr,
             "recall_by_radius": rbr,
             "n_tiles": len(self.matches),
@@ -341,7 +320,7 @@ def evaluate_frames(
     for fr in items:
         img = apply_brightness(fr.image, brightness)
         t0, c0 = time.perf_counter(), time.process_time()
-        found = detector.detect(img)
+        found, _ = run_detector(detector, img)  # no sun: see the module docstring
         times.append((time.perf_counter() - t0) * 1e3)
         cpu.append((time.process_time() - c0) * 1e3)
         arr = ellipse_array(found)
@@ -532,12 +511,5 @@ def draw_overlay_sheet(
             cv2.putText(sheet, f"F1 {f(r['f1'])} P {f(r['precision'])} R {f(r['recall'])} "
                         f"n {r['n_true']}", (x0 + 4, y0 + cell_px + 28),
                         cv2.FONT_HERSHEY_SIMPLEX, 0.4, (230, 230, 230), 1, cv2.LINE_AA)
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        ok_w = cv2.imwrite(str(out), sheet)
-    except cv2.error:
-        ok_w = False
-    if not ok_w:
-        raise ImageError(f"cannot write the overlay sheet to {out} (use a .png name)")
+    write_png(path, sheet, bgr=True)
     return sheet

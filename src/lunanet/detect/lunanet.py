@@ -19,32 +19,76 @@ import numpy as np
 import torch
 
 from lunanet.camera import Ellipse
-from lunanet.detect.base import image_to_float
+from lunanet.detect.base import normalize_image
 from lunanet.detect.postprocess import PostprocessConfig, probability_to_ellipses
 from lunanet.detect.unet import UNet, UNetConfig, count_parameters, fuse_batchnorm
 from lunanet.errors import ConfigError, DataNotFoundError, ModelError
+from lunanet.files import sha256_file
 
-__all__ = ["DEFAULT_WEIGHTS", "LunaNetDetector", "checksum_path", "cpu_has_bf16",
-           "load_weights"]
+__all__ = ["DEFAULT_WEIGHTS", "WEIGHTS_FORMAT", "WEIGHTS_FORMATS", "LunaNetDetector",
+           "checksum_path", "cpu_has_bf16", "load_weights", "weights_content_sha256"]
 
 #: The weights shipped in the package; their SHA-256 is in ``lunanet_unet.sha256.json`` (a
 #: ``.json`` name so that the package-data globs of pyproject.toml ship it with the weights).
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "lunanet_unet.pt"
-_FORMAT = "lunanet-unet/1"
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+#: The format :func:`lunanet.detect.train.export_weights` writes: the file carries the SHA-256
+#: of its own content (:func:`weights_content_sha256`), checked on every load.
+WEIGHTS_FORMAT = "lunanet-unet/2"
+#: Formats :func:`load_weights` reads. ``lunanet-unet/1`` has no embedded digest: it loads only
+#: with its ``.sha256.json`` beside it (or ``expected_sha256=``).
+WEIGHTS_FORMATS = ("lunanet-unet/1", WEIGHTS_FORMAT)
+_FORMAT_V1 = WEIGHTS_FORMATS[0]
 
 
 def checksum_path(weights: str | os.PathLike) -> Path:
     """The checksum file of a weights file: ``<stem>.sha256.json`` beside it."""
     w = Path(weights)
     return w.with_name(w.stem + ".sha256.json")
+
+
+def weights_content_sha256(blob: dict[str, Any]) -> str:
+    """SHA-256 of what a weights file means: format, network, post-processing, meta, tensors.
+
+    The digest covers, in this order, the format string, ``unet_config`` and ``postprocess``
+    (JSON with sorted keys), the ``meta`` string, and for every state tensor in name order its
+    name, dtype, shape and raw bytes (native byte order, C order). It is independent of how
+    ``torch.save`` lays out the zip archive, so it can be stored inside the file it checks
+    (key ``content_sha256``) and recomputed after loading: any change to a weight, a shape or
+    a setting changes it.
+
+    Parameters
+    ----------
+    blob : dict
+        A weights dictionary (``format``, ``unet_config``, ``state_dict``, ``postprocess``,
+        ``meta``).
+
+    Returns
+    -------
+    str
+        64 lower-case hex digits.
+
+    Raises
+    ------
+    ModelError
+        ``blob`` lacks one of these keys or holds something other than tensors.
+    """
+    h = hashlib.sha256()
+    try:
+        h.update(str(blob["format"]).encode() + b"\n")
+        h.update(json.dumps(blob["unet_config"], sort_keys=True).encode() + b"\n")
+        h.update(json.dumps(blob.get("postprocess", {}), sort_keys=True).encode() + b"\n")
+        h.update(str(blob.get("meta", "")).encode() + b"\n")
+        state = blob["state_dict"]
+        for name in sorted(state):
+            t = state[name]
+            if not isinstance(t, torch.Tensor):
+                raise TypeError(f"state entry {name!r} is a {type(t).__name__}, not a tensor")
+            t = t.detach().cpu().contiguous()
+            h.update(f"{name}|{t.dtype}|{tuple(t.shape)}\n".encode())
+            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    except (KeyError, TypeError, AttributeError, RuntimeError) as exc:
+        raise ModelError(f"not a complete LunaNet weights dictionary: {exc}") from exc
+    return h.hexdigest()
 
 
 def _expected_digest(path: Path) -> str | None:
@@ -66,26 +110,39 @@ def load_weights(
 ) -> tuple[UNet, dict[str, Any]]:
     """Load a weights file written by :func:`lunanet.detect.train.export_weights`.
 
+    Every load is verified, with or without a checksum file beside the weights:
+
+    * format ``lunanet-unet/2`` (written since the file-integrity fix): the digest of the
+      file's content stored inside it (:func:`weights_content_sha256`) must match the content
+      loaded; the ``.sha256.json`` beside it and ``expected_sha256`` are checked as well when
+      present;
+    * format ``lunanet-unet/1`` (older exports, e.g. the first shipped weights): no embedded
+      digest, so the file's SHA-256 must match ``expected_sha256`` or the ``.sha256.json``
+      beside it; without either the file is refused (it cannot be told from a corrupt copy).
+
     Parameters
     ----------
     path : path, optional
         Weights file (default: the shipped :data:`DEFAULT_WEIGHTS`).
     expected_sha256 : str, optional
-        Required hex digest. Without it, the digest in ``<stem>.sha256.json`` beside the file
-        (:func:`checksum_path`) is required when that file exists, and always for the shipped
-        weights.
+        Required hex digest of the file's bytes. Without it, the digest in
+        ``<stem>.sha256.json`` beside the file (:func:`checksum_path`) is required when that
+        file exists, and always for the shipped weights.
 
     Returns
     -------
     (UNet, dict)
-        The network in eval mode, and the file's ``postprocess`` settings and ``meta``.
+        The network in eval mode, and the file's ``postprocess`` settings and ``meta``, the
+        ``format`` and how it was verified (``verified_by``: a list of ``"sha256.json"``,
+        ``"expected_sha256"``, ``"embedded"``).
 
     Raises
     ------
     DataNotFoundError
         No file at ``path``.
     ModelError
-        Checksum mismatch, not a weights file, or weights that do not fit the network.
+        Checksum mismatch, not a weights file, an old-format file with no checksum to check
+        it against, or weights that do not fit the network.
     """
     p = Path(path) if path is not None else DEFAULT_WEIGHTS
     if not p.is_file():
@@ -93,35 +150,60 @@ def load_weights(
             f"no LunaNet weights at {p}; pass the path of a file written by "
             "`lunanet train --export CHECKPOINT`"
         )
-    want = expected_sha256.lower() if expected_sha256 else _expected_digest(p)
+    verified: list[str] = []
+    if expected_sha256:
+        want, source = expected_sha256.lower(), "expected_sha256"
+    else:
+        want, source = _expected_digest(p), "sha256.json"
     if want is None and path is None:
         raise ModelError(
             f"the shipped weights have no checksum file {checksum_path(p).name} beside them"
         )
     if want is not None:
-        got = _sha256(p)
+        got = sha256_file(p)
         if got != want:
             raise ModelError(
                 f"checksum mismatch for {p}: SHA-256 is {got}, expected {want} "
                 "(a corrupt or replaced file; re-export it with `lunanet train --export`)"
             )
+        verified.append(source)
     try:
         blob = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for a bad file
         raise ModelError(f"{p} is not a readable LunaNet weights file: {exc}") from exc
-    if not isinstance(blob, dict) or blob.get("format") != _FORMAT:
+    if not isinstance(blob, dict) or blob.get("format") not in WEIGHTS_FORMATS:
         raise ModelError(
-            f"{p} is not a LunaNet weights file (expected format {_FORMAT!r}; a training "
-            "checkpoint must be exported first with `lunanet train --export CHECKPOINT`)"
+            f"{p} is not a LunaNet weights file (expected format "
+            f"{' or '.join(map(repr, WEIGHTS_FORMATS))}; a training checkpoint must be "
+            "exported first with `lunanet train --export CHECKPOINT`)"
         )
+    if blob["format"] != _FORMAT_V1:
+        stored = str(blob.get("content_sha256", ""))
+        got = weights_content_sha256(blob)
+        if got != stored:
+            raise ModelError(
+                f"checksum mismatch for {p}: its content hashes to {got[:16]}..., the digest "
+                f"stored in the file is {stored[:16] or 'missing'}... (a corrupt or altered "
+                "weights file; re-export it with `lunanet train --export CHECKPOINT`)"
+            )
+        verified.append("embedded")
     try:
         model = UNet(UNetConfig(**blob["unet_config"]))
         model.load_state_dict(blob["state_dict"])
     except (KeyError, TypeError, RuntimeError, ConfigError) as exc:
         raise ModelError(f"the weights in {p} do not fit the U-Net: {exc}") from exc
+    if not verified:
+        raise ModelError(
+            f"cannot verify {p}: a {_FORMAT_V1} weights file carries no checksum of its own "
+            f"and {checksum_path(p).name} is not beside it (put the .sha256.json it was "
+            "exported with beside it, pass expected_sha256=, or re-export the checkpoint with "
+            "`lunanet train --export`, which embeds the checksum)"
+        )
     model.eval()
     info = {
         "path": str(p),
+        "format": str(blob["format"]),
+        "verified_by": verified,
         "postprocess": dict(blob.get("postprocess", {})),
         "meta": json.loads(blob.get("meta", "{}")),
         "n_parameters": count_parameters(model),
@@ -188,6 +270,7 @@ class LunaNetDetector:
     """
 
     name = "lunanet"
+    uses_sun = False
 
     def __init__(
         self,
@@ -248,8 +331,12 @@ class LunaNetDetector:
         return p.numpy().astype(np.float32, copy=True)
 
     def probability(self, image: np.ndarray) -> np.ndarray:
-        """Rim probability map, float32 ``(H, W)`` in [0, 1], of a grayscale image."""
-        img = image_to_float(image)
+        """Rim probability map, float32 ``(H, W)`` in [0, 1], of a grayscale image.
+
+        The image is first brought to the data's real range with isolated hot or dead pixels
+        replaced (:func:`lunanet.detect.base.prepare_image`; clean frames are unchanged).
+        """
+        img = normalize_image(image)
         prev = torch.get_num_threads()
         if self.threads is not None and prev != self.threads:
             torch.set_num_threads(self.threads)
@@ -287,10 +374,12 @@ class LunaNetDetector:
                 out[y0 + ky0:y0 + ky1, x0 + kx0:x0 + kx1] = p[ky0:ky1, kx0:kx1]
         return out
 
-    def detect(self, image: np.ndarray) -> list[Ellipse]:
+    def detect(self, image: np.ndarray, *,
+               sun_azimuth_image_rad: float | None = None) -> list[Ellipse]:
         """Crater rims in a grayscale image, as ellipses in pixels (x right, y down).
 
-        Raises :class:`~lunanet.errors.ImageError` for anything but a 2-D uint8, uint16 or
-        float-in-[0, 1] image of at least 16x16 px.
+        ``sun_azimuth_image_rad`` is accepted (the detector protocol) and ignored: the network
+        finds rims under any sun. Raises :class:`~lunanet.errors.ImageError` for anything but
+        a 2-D uint8, uint16 or float-in-[0, 1] image of at least 16x16 px.
         """
         return probability_to_ellipses(self.probability(image), self.postprocess)

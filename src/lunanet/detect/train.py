@@ -8,9 +8,11 @@ Protocol (after Downes, Steiner & How 2020, who train at standard brightness and
   (log-uniform), random headings, sun elevation 10 to 60 deg and any azimuth, brightness 1.0
   only. Targets are the renderer's rim-ring masks (every true crater, catalog and background).
   The data set is rendered once to an ``.npz`` cache, so training never renders.
-* **Held-out places.** Training and validation frames never look at the longitude band
-  :data:`TEST_LON_DEG` (plus a guard of :data:`GUARD_DEG` so no training footprint reaches it);
-  :func:`sample_frame_specs` with ``split="test"`` draws frames inside it for evaluation.
+* **Held-out places.** Training and validation frames never look at the held-out longitude
+  band (:data:`lunanet.protocol.HELD_OUT_LON_DEG`, plus a guard of
+  :data:`lunanet.protocol.TRAIN_MARGIN_DEG` so no training footprint reaches it): the frames
+  are :func:`lunanet.protocol.sample_training_specs` (region ``"train"``; region
+  ``"held_out"`` draws frames inside the band for evaluation).
 * **Training.** Random 128x128 crops with flips and 90-degree rotations, Adam, a cosine
   learning-rate schedule with a short warm-up, a loss for thin rings (positive-weighted binary
   cross-entropy plus soft Dice; Milletari et al. 2016), a validation split of whole frames,
@@ -38,7 +40,6 @@ import hashlib
 import json
 import math
 import os
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -54,13 +55,12 @@ from lunanet.camera import Camera
 from lunanet.detect.postprocess import PostprocessConfig, probability_to_ellipses
 from lunanet.detect.unet import UNet, UNetConfig, count_parameters
 from lunanet.errors import ConfigError, DataNotFoundError, ModelError
+from lunanet.files import atomic_write, atomic_write_text, sha256_file
+from lunanet.protocol import FrameSpec, renderer_sha256, sample_training_specs
 
 __all__ = [
     "DatasetConfig",
-    "FrameSpec",
-    "GUARD_DEG",
     "RimDataset",
-    "TEST_LON_DEG",
     "TrainConfig",
     "TrainResult",
     "WEIGHTS_FORMAT",
@@ -70,129 +70,17 @@ __all__ = [
     "load_dataset",
     "make_synthetic_dataset",
     "rim_loss",
-    "sample_frame_specs",
-    "sha256_file",
     "train",
 ]
 
-#: Longitude band (deg, east) reserved for held-out test frames: no training frame sees it.
-#: The same band as ``lunanet.detect.evaluate.HELD_OUT_LON_DEG`` (what evaluate-detector uses).
-TEST_LON_DEG = (150.0, 180.0)
-#: Extra longitude (deg) around the test band kept free of training frame centres (as
-#: ``lunanet.detect.evaluate.TRAIN_MARGIN_DEG``). A frame at 1,000 m/px spans 256 km: 4.2 deg
-#: of longitude each side at the equator and 7.3 deg at latitude 55 deg, inside the 10 deg.
-GUARD_DEG = 10.0
-#: Identifier written into exported weights files.
-WEIGHTS_FORMAT = "lunanet-unet/1"
-
-_SPLITS = ("train", "test")
-
+#: Identifier written into exported weights files (it embeds its content digest; the
+#: loader also reads the older ``lunanet-unet/1``: :data:`lunanet.detect.lunanet.WEIGHTS_FORMATS`).
+WEIGHTS_FORMAT = "lunanet-unet/2"
+_READABLE_WEIGHTS_FORMATS = ("lunanet-unet/1", WEIGHTS_FORMAT)
 
 # --------------------------------------------------------------------------------------------
 # Frame specifications and the data set
 # --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class FrameSpec:
-    """Where, how high and under which sun one simulated frame is taken.
-
-    Parameters
-    ----------
-    lat_deg, lon_deg : float
-        Sub-camera point, deg (planetocentric; east longitude in [-180, 180)).
-    alt_m : float
-        Camera altitude above the mean sphere, m.
-    heading_rad : float
-        Direction of the image x axis on the ground, rad from east towards north.
-    sun_el_deg, sun_az_deg : float
-        Sun elevation and azimuth, deg (as :class:`lunanet.render.Sun`).
-    seed : int
-        Seed of the renderer's noise for this frame.
-    """
-
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
-    heading_rad: float
-    sun_el_deg: float
-    sun_az_deg: float
-    seed: int
-
-    def pose(self):
-        """Nadir :class:`~lunanet.camera.Pose` of this frame."""
-        from lunanet import moon
-        from lunanet.camera import nadir_pose
-
-        lat, lon = np.radians(self.lat_deg), np.radians(self.lon_deg)
-        r = moon.latlon_to_vector(lat, lon, self.alt_m)
-        enu = moon.enu_frame(lat, lon)
-        v = np.cos(self.heading_rad) * enu[0] + np.sin(self.heading_rad) * enu[1]
-        return nadir_pose(r, v)
-
-
-def sample_frame_specs(
-    n: int,
-    seed: int,
-    *,
-    split: str = "train",
-    camera: Camera | None = None,
-    gsd_range_m: tuple[float, float] = (150.0, 1000.0),
-    sun_el_range_deg: tuple[float, float] = (10.0, 60.0),
-    lat_max_deg: float = 55.0,
-) -> list[FrameSpec]:
-    """Random frame specifications, deterministic for ``seed``.
-
-    Parameters
-    ----------
-    n : int
-        Number of frames.
-    seed : int
-        Seed of everything random here.
-    split : {"train", "test"}
-        ``"train"`` keeps centres out of :data:`TEST_LON_DEG` grown by :data:`GUARD_DEG`;
-        ``"test"`` puts them inside :data:`TEST_LON_DEG`.
-    camera : Camera, optional
-        Sets the altitude of a ground sample (default ``Camera()``).
-    gsd_range_m : (float, float)
-        Ground sample at the image centre, m/px, drawn log-uniformly.
-    sun_el_range_deg : (float, float)
-        Sun elevation, deg, uniform; the azimuth is uniform in [0, 360).
-    lat_max_deg : float
-        Latitude limit, deg (both catalogs cover +-55 deg).
-    """
-    if split not in _SPLITS:
-        raise ConfigError(f"split must be one of {_SPLITS}; got {split!r}")
-    if int(n) != n or n < 0:
-        raise ConfigError(f"number of frames must be a whole number >= 0; got {n}")
-    lo_g, hi_g = gsd_range_m
-    if not 0 < lo_g <= hi_g:
-        raise ConfigError(f"gsd_range_m must be 0 < low <= high; got {gsd_range_m}")
-    lo_s, hi_s = sun_el_range_deg
-    if not 0 < lo_s <= hi_s < 90:
-        raise ConfigError(f"sun_el_range_deg must be 0 < low <= high < 90; got {sun_el_range_deg}")
-    cam = camera or Camera()
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), _SPLITS.index(split)]))
-    s_max = np.sin(np.radians(lat_max_deg))
-    lat = np.degrees(np.arcsin(rng.uniform(-s_max, s_max, n)))
-    if split == "test":
-        lon = rng.uniform(TEST_LON_DEG[0], TEST_LON_DEG[1], n)
-    else:
-        lo, hi = TEST_LON_DEG[0] - GUARD_DEG, TEST_LON_DEG[1] + GUARD_DEG
-        span = 360.0 - (hi - lo)
-        lon = hi + rng.uniform(0.0, span, n)  # the complement of the guarded band
-    lon = np.mod(lon + 180.0, 360.0) - 180.0
-    gsd = np.exp(rng.uniform(np.log(lo_g), np.log(hi_g), n))
-    alt = gsd * cam.focal_px
-    heading = rng.uniform(0.0, 2 * np.pi, n)
-    sun_el = rng.uniform(lo_s, hi_s, n)
-    sun_az = rng.uniform(0.0, 360.0, n)
-    seeds = rng.integers(0, 2**31 - 1, n)
-    return [
-        FrameSpec(float(lat[i]), float(lon[i]), float(alt[i]), float(heading[i]),
-                  float(sun_el[i]), float(sun_az[i]), int(seeds[i]))
-        for i in range(n)
-    ]
 
 
 @dataclass(frozen=True)
@@ -206,7 +94,8 @@ class DatasetConfig:
     seed : int
         Seed of the frame specifications (and the world, unless ``world_seed`` is set).
     gsd_range_m, sun_el_range_deg : (float, float)
-        See :func:`sample_frame_specs`.
+        Ground sample (m/px) and sun elevation (deg) ranges of
+        :func:`lunanet.protocol.sample_training_specs`.
     brightness : float
         Renderer brightness (the protocol trains at 1.0 only).
     world_seed : int
@@ -218,10 +107,14 @@ class DatasetConfig:
     world : {"synthetic", "real"}
         The world the frames are rendered in (:func:`lunanet.world.make_world`). In the real
         world only frames that see covered DEM ground and keep their footprint off the
-        real-imagery test strips (``lunanet.render.imagery.TRAIN_EXCLUDED_LON_DEG``) are kept
+        real-imagery test strips (``lunanet.protocol.TRAIN_EXCLUDED_LON_DEG``) are kept
         (see :func:`build_dataset`).
     dem_dir : str or None
         The real world's DEM folder (``None``: the usual search, ``$LUNANET_DEM_DIR`` first).
+    exclude_test_bands : bool
+        Keep every frame's footprint off ``TRAIN_EXCLUDED_LON_DEG`` in the synthetic world too
+        (the default: the data rule of the real-imagery protocol). ``False`` reproduces the
+        data sets made before the rule (runs 1-4), whose synthetic frames could see 75-105 E.
     """
 
     n_frames: int = 3000
@@ -233,6 +126,7 @@ class DatasetConfig:
     mask_width_px: int | None = 2
     world: str = "synthetic"
     dem_dir: str | None = None
+    exclude_test_bands: bool = True
 
     def key(self) -> str:
         """Short hash naming the cache of this configuration.
@@ -241,6 +135,8 @@ class DatasetConfig:
         data sets cached before the world switch keep their keys.
         """
         d = asdict(self)
+        if not d["exclude_test_bands"]:  # the frames of data sets made before the rule
+            del d["exclude_test_bands"]
         if d["world"] == "synthetic":
             del d["world"]
         if d["dem_dir"] is None:
@@ -306,19 +202,11 @@ class RimDataset:
         """Write a compressed ``.npz`` atomically."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz")
-        os.close(fd)
-        try:
-            np.savez_compressed(
-                tmp, images=self.images, masks=self.masks, truth=self.truth,
-                catalog_id=self.catalog_id, offsets=self.offsets,
-                meta=np.array(json.dumps(self.meta)),
-            )
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        return atomic_write(path, lambda tmp: np.savez_compressed(
+            tmp, images=self.images, masks=self.masks, truth=self.truth,
+            catalog_id=self.catalog_id, offsets=self.offsets,
+            meta=np.array(json.dumps(self.meta)),
+        ), suffix=".npz")
 
 
 def load_dataset(path: str | os.PathLike) -> RimDataset:
@@ -343,8 +231,9 @@ def build_dataset(
 ) -> RimDataset:
     """Render the training data set, or read it from ``cache`` when made with this config.
 
-    Each frame is :func:`lunanet.render.render_frame` at a :class:`FrameSpec` from
-    :func:`sample_frame_specs` (split ``"train"``); the target is its rim-ring mask.
+    Each frame is :func:`lunanet.render.render_frame` at a :class:`lunanet.protocol.FrameSpec`
+    from :func:`lunanet.protocol.sample_training_specs` (region ``"train"``); the target is
+    its rim-ring mask.
     In the real world (``config.world``) the specifications are drawn in a larger set and the
     first ``n_frames`` that see only covered DEM ground
     (:func:`lunanet.coverage.frame_covered`) and keep their footprint off
@@ -361,10 +250,10 @@ def build_dataset(
             return ds
     cam = camera or Camera()
     world = make_world(config.world, seed=config.world_seed, dem_dir=config.dem_dir)
-    if config.world == "synthetic":
-        specs = sample_frame_specs(config.n_frames, config.seed, split="train", camera=cam,
-                                   gsd_range_m=config.gsd_range_m,
-                                   sun_el_range_deg=config.sun_el_range_deg)
+    if config.world == "synthetic" and not config.exclude_test_bands:
+        specs = sample_training_specs(config.n_frames, config.seed, region="train", camera=cam,
+                                      gsd_range_m=config.gsd_range_m,
+                                      sun_elevation_deg=config.sun_el_range_deg)
     else:
         specs = _covered_specs(config, cam, world)
     kwargs: dict[str, Any] = {}
@@ -374,8 +263,8 @@ def build_dataset(
     masks = np.empty_like(images)
     truths, cids = [], []
     for i, spec in enumerate(tqdm(specs, desc="rendering", disable=not progress)):
-        frame = render_frame(spec.pose(), cam, Sun(spec.sun_el_deg, spec.sun_az_deg),
-                             config.brightness, spec.seed, world=world, **kwargs)
+        frame = render_frame(spec.pose, cam, Sun(spec.sun_elevation_deg, spec.sun_azimuth_deg),
+                             config.brightness, spec.render_seed, world=world, **kwargs)
         images[i] = frame.image
         masks[i] = frame.mask
         truths.append(np.asarray(frame.truth.ellipses, dtype=float).reshape(-1, 5))
@@ -385,9 +274,9 @@ def build_dataset(
     meta = {
         "config": asdict(config),
         "config_key": config.key(),
-        "renderer_sha256": _renderer_digest(),
+        "renderer_sha256": renderer_sha256(),
         "camera": {"width": cam.width, "height": cam.height, "fov_deg": cam.fov_deg},
-        "specs": [asdict(s) for s in specs],
+        "specs": [s.to_dict() for s in specs],
         "source": "render_frame",
     }
     ds = RimDataset(images, masks, np.concatenate(truths).reshape(-1, 5),
@@ -398,7 +287,11 @@ def build_dataset(
 
 
 def _covered_specs(config: DatasetConfig, cam: Camera, world: Any) -> list[FrameSpec]:
-    """The first ``config.n_frames`` training specifications allowed in a real world.
+    """The first ``config.n_frames`` training specifications allowed in the world.
+
+    Allowed: the footprint keeps off ``TRAIN_EXCLUDED_LON_DEG`` (the real-imagery test strip
+    and the held-out band: no training frame of any world may see them) and, in a real world,
+    sees only covered DEM ground.
 
     Drawn from one larger set (its size from the share allowed in a probe set of 2,000), so
     the result depends on the configuration only.
@@ -410,7 +303,7 @@ def _covered_specs(config: DatasetConfig, cam: Camera, world: Any) -> list[Frame
         world_coverage,
     )
     from lunanet.orbit import inside_coverage
-    from lunanet.render.imagery import TRAIN_EXCLUDED_LON_DEG
+    from lunanet.protocol import TRAIN_EXCLUDED_LON_DEG
 
     boxes = world_coverage(world)
 
@@ -418,21 +311,24 @@ def _covered_specs(config: DatasetConfig, cam: Camera, world: Any) -> list[Frame
         # The frame centre first (vectorised, cheap), then the whole footprint.
         lat = np.array([s.lat_deg for s in specs])
         lon = np.array([s.lon_deg for s in specs])
-        centre = inside_coverage(lat, lon, boxes) if len(specs) else np.zeros(0, bool)
+        if boxes is None:
+            centre = np.ones(len(specs), bool)
+        else:
+            centre = inside_coverage(lat, lon, boxes) if len(specs) else np.zeros(0, bool)
         out = []
         for s, ok in zip(specs, centre, strict=True):
             if ok:
-                margin = footprint_margin_deg(cam, s.alt_m / 1e3)
+                margin = footprint_margin_deg(cam, s.alt_km)
                 ok = (not touches_lon_bands(s.lat_deg, s.lon_deg, margin,
                                             TRAIN_EXCLUDED_LON_DEG)
-                      and frame_covered(world, s.pose(), cam))
+                      and (boxes is None or frame_covered(world, s.pose, cam)))
             out.append(bool(ok))
         return out
 
-    kw = {"split": "train", "camera": cam, "gsd_range_m": config.gsd_range_m,
-          "sun_el_range_deg": config.sun_el_range_deg}
+    kw = {"region": "train", "camera": cam, "gsd_range_m": config.gsd_range_m,
+          "sun_elevation_deg": config.sun_el_range_deg}
     n = int(config.n_frames)
-    probe = sample_frame_specs(2000, config.seed, **kw)
+    probe = sample_training_specs(2000, config.seed, **kw)
     share = sum(allowed_all(probe)) / len(probe)
     if n and share == 0:
         raise ConfigError(
@@ -441,25 +337,13 @@ def _covered_specs(config: DatasetConfig, cam: Camera, world: Any) -> list[Frame
             f"{list(TRAIN_EXCLUDED_LON_DEG)} (0 of 2000 drawn); point LUNANET_DEM_DIR at a "
             "larger DEM or use the synthetic world"
         )
-    draw = sample_frame_specs(int(np.ceil(1.3 * n / max(share, 1e-9))) + 64, config.seed, **kw)
+    draw = sample_training_specs(int(np.ceil(1.3 * n / max(share, 1e-9))) + 64, config.seed,
+                                 **kw)
     kept = [s for s, ok in zip(draw, allowed_all(draw), strict=True) if ok][:n]
     if len(kept) < n:  # pragma: no cover - 1.3x the expected share plus 64 spare draws
         raise ConfigError(f"only {len(kept)} of {n} training frames fit the real world's DEM; "
                           "ask for fewer frames")
     return kept
-
-
-def _renderer_digest() -> str:
-    """SHA-256 over the source of the renderer and the world: which renderer made a data set."""
-    import lunanet.render
-    import lunanet.world
-
-    h = hashlib.sha256()
-    files = sorted(Path(lunanet.render.__file__).parent.glob("*.py"))
-    for f in [*files, Path(lunanet.world.__file__)]:
-        h.update(f.name.encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()
 
 
 def _draw_ring(img: np.ndarray, e: np.ndarray, value: float, thickness: int) -> None:
@@ -785,15 +669,7 @@ def _lr_at(cfg: TrainConfig, step: int) -> float:
 
 
 def _atomic_torch_save(obj: Any, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; weights ship to other users
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, lambda tmp: torch.save(obj, tmp))
 
 
 def _load_checkpoint(path: Path) -> dict[str, Any]:
@@ -814,7 +690,7 @@ def _load_initial_weights(path: Path) -> dict[str, Any]:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for a bad file
         raise ModelError(f"cannot read {path}: {exc}") from exc
-    if isinstance(blob, dict) and blob.get("format") == WEIGHTS_FORMAT:
+    if isinstance(blob, dict) and blob.get("format") in _READABLE_WEIGHTS_FORMATS:
         return {"model": blob["state_dict"], "unet_config": blob["unet_config"]}
     return _load_checkpoint(path)
 
@@ -966,7 +842,7 @@ def train(
             torch.set_rng_state(ck["torch_rng"])
         else:
             log_path.unlink(missing_ok=True)
-        (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
+        atomic_write_text(out / "config.json", json.dumps(cfg.to_dict(), indent=2) + "\n")
 
         def save(path: Path, *, final: bool = False) -> None:
             _atomic_torch_save({
@@ -1039,9 +915,8 @@ def train(
         calibration = calibrate_threshold(best_model, ds, val_idx)
         calibration["checkpoint"] = str(best_path)
         calibration["step"] = int(_load_checkpoint(best_path)["step"])
-        (out / "calibration.json").write_text(
-            json.dumps(_json_clean(calibration), indent=2) + "\n"
-        )
+        atomic_write_text(out / "calibration.json",
+                          json.dumps(_json_clean(calibration), indent=2) + "\n")
         return TrainResult(
             out_dir=str(out), step=step, steps=cfg.steps, finished=done, elapsed_s=elapsed,
             train_loss=last_loss, best_val_f1=best_f1, checkpoint=str(ck_path),
@@ -1130,17 +1005,8 @@ def recalibrate(checkpoint: str | os.PathLike, *, n_frames: int | None = None,
                         "postprocess": {k: v for k, v in post.to_dict().items()
                                         if k != "threshold"}})
     calibration = _json_clean(calibration)  # undefined ratios (no detections) become None
-    (ck_path.parent / "calibration.json").write_text(json.dumps(calibration, indent=2) + "\n")
+    atomic_write_text(ck_path.parent / "calibration.json", json.dumps(calibration, indent=2) + "\n")
     return calibration
-
-
-def sha256_file(path: str | os.PathLike) -> str:
-    """Hex SHA-256 of a file."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def export_weights(
@@ -1167,9 +1033,11 @@ def export_weights(
     Returns
     -------
     dict
-        ``path``, ``sha256``, ``threshold``, ``step``, ``n_parameters``, ``size_bytes``.
+        ``path``, ``sha256``, ``threshold``, ``step``, ``n_parameters``, ``size_bytes``,
+        ``format`` and ``content_sha256`` (the digest embedded in the file,
+        :func:`lunanet.detect.lunanet.weights_content_sha256`).
     """
-    from lunanet.detect.lunanet import DEFAULT_WEIGHTS, checksum_path
+    from lunanet.detect.lunanet import DEFAULT_WEIGHTS, checksum_path, weights_content_sha256
 
     ck_path = Path(checkpoint)
     if not ck_path.is_file():
@@ -1190,7 +1058,7 @@ def export_weights(
     out = Path(out_path) if out_path is not None else DEFAULT_WEIGHTS
     out.parent.mkdir(parents=True, exist_ok=True)
     tc = ck["train_config"]
-    payload = {
+    payload: dict[str, Any] = {
         "format": WEIGHTS_FORMAT,
         "unet_config": unet_cfg.to_dict(),
         "state_dict": {k: v.detach().clone().contiguous() for k, v in model.state_dict().items()},
@@ -1206,12 +1074,16 @@ def export_weights(
             "checkpoint": ck_path.name,
         }),
     }
+    # The file carries the digest of its own content, so it is verified on every load even
+    # where the .sha256.json below does not travel with it.
+    payload["content_sha256"] = weights_content_sha256(payload)
     _atomic_torch_save(payload, out)
     digest = sha256_file(out)
     sha_path = checksum_path(out)
-    sha_path.write_text(json.dumps({"file": out.name, "sha256": digest,
-                                    "size_bytes": out.stat().st_size}, indent=2) + "\n")
+    atomic_write_text(sha_path, json.dumps({"file": out.name, "sha256": digest,
+                                            "size_bytes": out.stat().st_size}, indent=2) + "\n")
     return {"path": str(out), "sha256": digest, "sha256_file": str(sha_path),
             "threshold": float(threshold), "threshold_source": threshold_source,
             "step": int(ck["step"]), "n_parameters": int(ck["n_parameters"]),
-            "size_bytes": out.stat().st_size}
+            "size_bytes": out.stat().st_size, "format": WEIGHTS_FORMAT,
+            "content_sha256": payload["content_sha256"]}

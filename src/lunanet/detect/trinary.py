@@ -102,7 +102,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from lunanet.camera import Ellipse
-from lunanet.detect.base import image_to_float
+from lunanet.detect.base import normalize_image
 from lunanet.errors import ConfigError, ImageError
 
 __all__ = [
@@ -440,6 +440,7 @@ class TrinaryEdgeDetector:
     """
 
     name = "trinary"
+    uses_sun = True
 
     def __init__(self, params: TrinaryParams | str | None = None, *, seed: int = 0,
                  **overrides):
@@ -472,7 +473,9 @@ class TrinaryEdgeDetector:
         Parameters
         ----------
         image : numpy.ndarray, shape (H, W)
-            uint8, uint16, or float in [0, 1] (see :func:`lunanet.detect.base.image_to_float`).
+            uint8, uint16, or float in [0, 1] (see :func:`lunanet.detect.base.image_to_float`);
+            16-bit data are scaled by the bit depth they use and isolated hot or dead pixels
+            are replaced first (:func:`lunanet.detect.base.prepare_image`).
         sun_azimuth_image_rad : float, optional
             Direction towards the sun in the image, angle from +x towards +y (rad). Estimated
             from the image when not given.
@@ -488,7 +491,8 @@ class TrinaryEdgeDetector:
         self, image: np.ndarray, *, sun_azimuth_image_rad: float | None = None
     ) -> TrinaryResult:
         """Like :meth:`detect`, returning the intermediate products too."""
-        img = image_to_float(image)
+        # the data's real range, isolated hot/dead pixels replaced (detect.base.prepare_image)
+        img = normalize_image(image)
         if sun_azimuth_image_rad is not None:
             az = float(sun_azimuth_image_rad)
             if not np.isfinite(az):

@@ -29,8 +29,9 @@ from typing import Any
 
 import numpy as np
 
-from lunanet.detect.evaluate import evaluate_detector, generate_frames, renderer_fingerprint
+from lunanet.detect.evaluate import evaluate_detector, generate_frames
 from lunanet.detect.trinary import TrinaryEdgeDetector, TrinaryParams
+from lunanet.protocol import renderer_fingerprint
 
 __all__ = [
     "CPU_BUDGET_MS",
@@ -171,17 +172,30 @@ def tune(
     g1 = STAGE1 if stage1 is None else stage1
     g2 = STAGE2 if stage2 is None else stage2
     frames = generate_frames(n_frames, seed, brightness, region="train", progress=progress)
-    rows = run_grid(frames, g1, stage=1, progress=progress)
-    best1 = _best(rows, max_cpu_ms)
-    rows2 = run_grid(frames, g2, base=best1["params"], stage=2, progress=progress) if g2 else []
-    best = _best(rows + rows2, max_cpu_ms)
-    defaults = run_grid(frames, {}, base=TrinaryParams().model_dump(), stage=0)[0]
     return {
         "frames": int(n_frames),
         "seed": int(seed),
         "brightness": float(brightness),
         "region": "train",
         "renderer": renderer,
+        **_two_stages(frames, g1, g2, max_cpu_ms, progress=progress),
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def _two_stages(frames: Sequence[Any], g1: dict[str, list[Any]], g2: dict[str, list[Any]],
+                max_cpu_ms: float | None, *, progress: bool, evaluate: Any = None
+                ) -> dict[str, Any]:
+    """Stage 1 over ``g1``, stage 2 over ``g2`` around stage 1's best, and the defaults'
+    scores: the search-record keys ``stage1_grid`` ... ``defaults`` (see :func:`tune`)."""
+    rows = run_grid(frames, g1, stage=1, progress=progress, evaluate=evaluate)
+    best1 = _best(rows, max_cpu_ms)
+    rows2 = (run_grid(frames, g2, base=best1["params"], stage=2, progress=progress,
+                      evaluate=evaluate) if g2 else [])
+    best = _best(rows + rows2, max_cpu_ms)
+    defaults = run_grid(frames, {}, base=TrinaryParams().model_dump(), stage=0,
+                        evaluate=evaluate)[0]
+    return {
         "stage1_grid": {k: [list(v) if isinstance(v, tuple) else v for v in vs]
                         for k, vs in g1.items()},
         "stage2_grid": {k: [list(v) if isinstance(v, tuple) else v for v in vs]
@@ -192,7 +206,6 @@ def tune(
         "best": best,
         "best_params": best["params"],
         "defaults": defaults,
-        "seconds": time.perf_counter() - t0,
     }
 
 
@@ -255,13 +268,6 @@ def tune_wac(
                                  gsd_range_m=(WAC_GSD_M, WAC_GSD_M))
     frames = [wac_frame("train", lat, lon, catalog=catalog, gsd_m=gsd, real_dir=real_dir)
               for lat, lon, gsd in centres]
-    rows = run_grid(frames, g1, stage=1, progress=progress, evaluate=_evaluate_real)
-    best1 = _best(rows, max_cpu_ms)
-    rows2 = (run_grid(frames, g2, base=best1["params"], stage=2, progress=progress,
-                      evaluate=_evaluate_real) if g2 else [])
-    best = _best(rows + rows2, max_cpu_ms)
-    defaults = run_grid(frames, {}, base=TrinaryParams().model_dump(), stage=0,
-                        evaluate=_evaluate_real)[0]
     return {
         "frames": int(n_frames),
         "seed": int(seed),
@@ -269,15 +275,6 @@ def tune_wac(
         "region": "wac-train",
         "gsd_m": WAC_GSD_M,
         "centres": [[float(a), float(b)] for a, b, _ in centres],
-        "stage1_grid": {k: [list(v) if isinstance(v, tuple) else v for v in vs]
-                        for k, vs in g1.items()},
-        "stage2_grid": {k: [list(v) if isinstance(v, tuple) else v for v in vs]
-                        for k, vs in g2.items()},
-        "n_configurations": len(rows) + len(rows2),
-        "max_cpu_ms_per_frame": max_cpu_ms,
-        "rows": rows + rows2,
-        "best": best,
-        "best_params": best["params"],
-        "defaults": defaults,
+        **_two_stages(frames, g1, g2, max_cpu_ms, progress=progress, evaluate=_evaluate_real),
         "seconds": time.perf_counter() - t0,
     }

@@ -1,5 +1,6 @@
-"""Navigation: the crater EKF (:mod:`lunanet.nav.ekf`), its bound (:mod:`lunanet.nav.bounds`)
-and the frame-by-frame :class:`~lunanet.nav.navigator.Navigator`.
+"""Navigation: the crater EKF (:mod:`lunanet.nav.ekf`), its bound (:mod:`lunanet.nav.bounds`),
+the catalog landmark error model (:mod:`lunanet.nav.noise`) and the frame-by-frame
+:class:`~lunanet.nav.navigator.Navigator`.
 
 Light by design: numpy and scipy only, so it runs on a flight computer and in fast tests. The
 navigator (which also imports the matcher) is loaded lazily on first use.
@@ -19,8 +20,11 @@ from lunanet.nav.ekf import (
     measurement_model,
     propagation_matrices,
 )
+from lunanet.nav.noise import MEASURED_REAL_CATALOG_ERROR, CatalogErrorModel, SourceError
 
 __all__ = [
+    "MEASURED_REAL_CATALOG_ERROR",
+    "CatalogErrorModel",
     "CraterEKF",
     "CraterInnovation",
     "CraterObservation",
@@ -29,6 +33,7 @@ __all__ = [
     "Navigator",
     "NavigatorConfig",
     "PCRBResult",
+    "SourceError",
     "UpdateReport",
     "chi2_2dof_quantile",
     "crater_pcrb",

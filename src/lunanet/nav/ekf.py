@@ -36,9 +36,11 @@ A crater matched for the first time is added with its catalog position as the me
 terrain, the catalog rim circle at its DEM rim height: see
 :func:`lunanet.catalog.catalog.catalog_on_dem`) and the catalog uncertainty as its covariance
 (no correlation with the rest of the state, since the catalog error is independent of the
-navigation error), and its first measurement is used in the same frame. Features stay in the
-state when they leave the view and are updated again when they are seen again; see *Scale* for
-the optional marginalisation.
+navigation error), and its first measurement is used in the same frame. The uncertainty is the
+observation's own covariance when it brings one (the navigator's per-crater landmark error
+model, :mod:`lunanet.nav.noise`), else the constant sigmas of :class:`EKFConfig`. Features
+stay in the state when they leave the view and are updated again when they are seen again; see
+*Scale* for the optional marginalisation.
 
 Update: each crater's innovation is gated on its own NIS against the chi-square(2) quantile at
 ``gate_probability`` (``-2 ln(1 - p)``, exact for two degrees of freedom), computed from the
@@ -415,6 +417,18 @@ def measurement_model(
 # --------------------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True, eq=False)
+class _Gated:
+    """Step 1 of :meth:`CraterEKF.update` for one frame's m observations."""
+
+    innov_px: np.ndarray  # (m, 2) px, measured minus predicted centre (NaN behind the camera)
+    nis: np.ndarray  # (m,) per-crater NIS (inf behind the camera)
+    reasons: tuple[str, ...]  # "" passed the gate, else "gate" or "behind camera"
+    prior_cov: dict[int, np.ndarray]  # new craters: their prior covariance (m^2, MCMF)
+    a: np.ndarray  # (m, 2, 3) per m, measurement Jacobians A_i (0 behind the camera)
+    y: np.ndarray  # (m, 2) innovations, normalised image coordinates
+
+
 class CraterEKF:
     """Extended Kalman filter on ``[V_c, X_c, X_F1 ... X_FN]`` with crater direction updates.
 
@@ -547,6 +561,10 @@ class CraterEKF:
     def last_report(self) -> UpdateReport | None:
         return self._last_report
 
+    def has_feature(self, catalog_id: Hashable) -> bool:
+        """Whether the crater ``catalog_id`` is in the state."""
+        return catalog_id in self._index
+
     def feature_position(self, catalog_id: Hashable) -> np.ndarray:
         """Estimated MCMF position (m) of a tracked crater."""
         k = self._feature(catalog_id)
@@ -638,19 +656,77 @@ class CraterEKF:
         from the prior (``Sigma_i`` the covariance of ``X_Fi - X_c``; for a new crater its
         catalog covariance plus the camera position covariance). Accepted craters are fused
         jointly (one batch, so the order of the observations does not matter).
+
+        The steps, one method each: :meth:`_gate_observations` (innovations, NIS, gate),
+        :meth:`_make_room` (marginalise the longest-unseen craters for the new ones),
+        :meth:`_add_features`, :meth:`_fuse` (the batch Joseph update) and
+        :meth:`_marginalise_stale` (craters unseen for ``marginalise_after_frames``).
         """
         R = _rotation(attitude_R)  # noqa: N806
         ids, pix, cat, covs = _parse_observations(observations)
         self._frame += 1
         frame = self._frame
-        cfg = self._config
-        thr = cfg.gate_threshold
-        m = len(ids)
+        new = np.array([cid not in self._index for cid in ids], dtype=bool)
+        gated = self._gate_observations(R, ids, pix, cat, covs, new)
+        reasons = list(gated.reasons)
 
+        new_ok = [i for i in range(len(ids)) if new[i] and not reasons[i]]
+        new_ok, refused, marginalised = self._make_room(ids, new_ok)
+        for i in refused:
+            reasons[i] = "state full"
+        if new_ok:
+            self._add_features([(ids[i], cat[i], gated.prior_cov[i]) for i in new_ok], frame)
+
+        acc = [i for i in range(len(ids)) if not reasons[i]]
+        total_nis = self._fuse([ids[i] for i in acc], gated.a[acc], gated.y[acc], frame)
+        marginalised.extend(self._marginalise_stale(frame))
+
+        report = UpdateReport(
+            frame=frame,
+            innovations=tuple(
+                CraterInnovation(
+                    catalog_id=cid,
+                    innovation_px=(float(gated.innov_px[i, 0]), float(gated.innov_px[i, 1])),
+                    nis=float(gated.nis[i]),
+                    accepted=not reasons[i],
+                    new=bool(new[i]),
+                    reason=reasons[i],
+                )
+                for i, cid in enumerate(ids)
+            ),
+            nis=float(total_nis),
+            dof=2 * len(acc),
+            gate_threshold=self._config.gate_threshold,
+            added_ids=tuple(ids[i] for i in new_ok),
+            marginalised_ids=tuple(marginalised),
+            n_features=len(self._ids),
+        )
+        self._last_report = report
+        return report
+
+    def _gate_observations(
+        self,
+        R: np.ndarray,  # noqa: N803
+        ids: list[Hashable],
+        pix: np.ndarray,
+        cat: np.ndarray,
+        covs: list[np.ndarray | None],
+        new: np.ndarray,
+    ) -> _Gated:
+        """Step 1 of :meth:`update`: predicted measurements, innovations, per-crater NIS, gate.
+
+        ``R`` MCMF -> camera; ``ids``, ``pix`` (m, 2) px, ``cat`` (m, 3) MCMF m and ``covs``
+        (catalog covariances, m^2, or ``None``) as parsed; ``new`` (m,) whether each crater is
+        not yet in the state. A known crater is predicted from its state estimate, a new one
+        from its catalog position with its covariance (the observation's, else the
+        :class:`EKFConfig` sigmas). Craters behind ``min_depth_m`` get NIS ``inf`` and reason
+        ``"behind camera"``, those with NIS above the gate threshold ``"gate"``.
+        """
+        cfg = self._config
+        m = len(ids)
         innov_px = np.zeros((m, 2))
         nis = np.full(m, np.inf)
         reasons = [""] * m
-        new = np.array([cid not in self._index for cid in ids], dtype=bool)
         prior_cov: dict[int, np.ndarray] = {}
         a_all = np.zeros((m, 2, 3))
         y_all = np.zeros((m, 2))
@@ -690,15 +766,27 @@ class CraterEKF:
             quad = y0 * y0 * s[:, 1, 1] - y0 * y1 * (s[:, 0, 1] + s[:, 1, 0]) + y1 * y1 * s[:, 0, 0]
             nis = np.where(front, quad / det, np.inf)
             innov_px = np.where(front[:, None], y_all * f, np.nan)
+            thr = cfg.gate_threshold
             for i in range(m):
                 if not front[i]:
                     reasons[i] = "behind camera"
                 elif not nis[i] <= thr:
                     reasons[i] = "gate"
+        return _Gated(innov_px, nis, tuple(reasons), prior_cov, a_all, y_all)
 
-        # Room for the accepted new craters: marginalise the longest-unseen ones if needed.
+    def _make_room(
+        self, ids: list[Hashable], new_ok: list[int]
+    ) -> tuple[list[int], list[int], list[Hashable]]:
+        """Step 2 of :meth:`update`: room in the state for the new craters that passed the gate.
+
+        When they would exceed ``max_features``, the craters not observed in this frame and
+        unseen the longest are marginalised first; new craters that still do not fit are
+        refused. Returns the indices (into ``ids``) of the new craters to add, those refused
+        (``"state full"``) and the catalog ids marginalised.
+        """
+        cfg = self._config
         marginalised: list[Hashable] = []
-        new_ok = [i for i in range(m) if new[i] and not reasons[i]]
+        refused: list[int] = []
         deficit = len(self._ids) + len(new_ok) - cfg.max_features
         if deficit > 0:
             observed_now = set(ids)
@@ -709,64 +797,48 @@ class CraterEKF:
             drop = [self._ids[k] for k in candidates[:deficit]]
             self.marginalise_features(drop)
             marginalised.extend(drop)
-            room = cfg.max_features - len(self._ids)
-            for i in new_ok[max(room, 0) :]:
-                reasons[i] = "state full"
-            new_ok = new_ok[: max(room, 0)]
-        added = [ids[i] for i in new_ok]
-        if new_ok:
-            self._add_features([(ids[i], cat[i], prior_cov[i]) for i in new_ok], frame)
+            room = max(cfg.max_features - len(self._ids), 0)
+            refused = new_ok[room:]
+            new_ok = new_ok[:room]
+        return new_ok, refused, marginalised
 
-        acc = [i for i in range(m) if not reasons[i]]
-        total_nis = 0.0
-        if acc:
-            na = len(acc)
-            cols = np.empty(3 + 3 * na, dtype=np.intp)
-            cols[:3] = _POS
-            ha = np.zeros((2 * na, 3 + 3 * na))
-            for j, i in enumerate(acc):
-                k = self._index[ids[i]]
-                cols[3 + 3 * j : 6 + 3 * j] = _NC + 3 * k + np.arange(3)
-                ha[2 * j : 2 * j + 2, :3] = -a_all[i]
-                ha[2 * j : 2 * j + 2, 3 + 3 * j : 6 + 3 * j] = a_all[i]
-            total_nis = self._joseph_update(cols, ha, self._r_var, y_all[acc].reshape(-1))
-            for i in acc:
-                k = self._index[ids[i]]
-                self._last_seen[k] = frame
-                self._times_seen[k] += 1
+    def _fuse(self, ids: list[Hashable], a: np.ndarray, y: np.ndarray, frame: int) -> float:
+        """Step 4 of :meth:`update`: the batch Joseph update with the accepted craters.
 
-        if cfg.marginalise_after_frames is not None:
-            stale = [
-                cid
-                for k, cid in enumerate(self._ids)
-                if frame - self._last_seen[k] >= cfg.marginalise_after_frames
-            ]
-            if stale:
-                self.marginalise_features(stale)
-                marginalised.extend(stale)
+        ``ids`` the accepted craters (all in the state by now), ``a`` (k, 2, 3) their
+        measurement Jacobians ``A_i`` (per m), ``y`` (k, 2) their innovations (normalised image
+        coordinates). ``H`` has ``-A_i`` on the camera position and ``A_i`` on crater ``i``;
+        only those ``3 + 3 k`` columns enter (:meth:`_joseph_update`). Marks the craters seen
+        at ``frame``. Returns the joint NIS (0 when ``ids`` is empty).
+        """
+        if not ids:
+            return 0.0
+        na = len(ids)
+        cols = np.empty(3 + 3 * na, dtype=np.intp)
+        cols[:3] = _POS
+        ha = np.zeros((2 * na, 3 + 3 * na))
+        for j, cid in enumerate(ids):
+            k = self._index[cid]
+            cols[3 + 3 * j : 6 + 3 * j] = _NC + 3 * k + np.arange(3)
+            ha[2 * j : 2 * j + 2, :3] = -a[j]
+            ha[2 * j : 2 * j + 2, 3 + 3 * j : 6 + 3 * j] = a[j]
+        total_nis = self._joseph_update(cols, ha, self._r_var, y.reshape(-1))
+        for cid in ids:
+            k = self._index[cid]
+            self._last_seen[k] = frame
+            self._times_seen[k] += 1
+        return total_nis
 
-        report = UpdateReport(
-            frame=frame,
-            innovations=tuple(
-                CraterInnovation(
-                    catalog_id=ids[i],
-                    innovation_px=(float(innov_px[i, 0]), float(innov_px[i, 1])),
-                    nis=float(nis[i]),
-                    accepted=not reasons[i],
-                    new=bool(new[i]),
-                    reason=reasons[i],
-                )
-                for i in range(m)
-            ),
-            nis=float(total_nis),
-            dof=2 * len(acc),
-            gate_threshold=thr,
-            added_ids=tuple(added),
-            marginalised_ids=tuple(marginalised),
-            n_features=len(self._ids),
-        )
-        self._last_report = report
-        return report
+    def _marginalise_stale(self, frame: int) -> list[Hashable]:
+        """Step 5 of :meth:`update`: marginalise craters not accepted for
+        ``marginalise_after_frames`` frames (none when it is ``None``); returns their ids."""
+        after = self._config.marginalise_after_frames
+        if after is None:
+            return []
+        stale = [cid for k, cid in enumerate(self._ids) if frame - self._last_seen[k] >= after]
+        if stale:
+            self.marginalise_features(stale)
+        return stale
 
     def update_linear(
         self,

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -19,7 +19,14 @@ from lunanet.catalog import CraterCatalog
 from lunanet.detect.base import Detector
 from lunanet.errors import ConfigError, GeometryError
 from lunanet.match import Match, MatchConfig, MatchResult, match_craters
-from lunanet.nav.ekf import CraterEKF, CraterObservation, EKFConfig, UpdateReport
+from lunanet.nav.ekf import (
+    CraterEKF,
+    CraterObservation,
+    EKFConfig,
+    UpdateReport,
+    feature_prior_covariance,
+)
+from lunanet.nav.noise import CatalogErrorModel
 
 __all__ = ["NavEstimate", "Navigator", "NavigatorConfig"]
 
@@ -30,14 +37,27 @@ class NavigatorConfig:
 
     ``init_position_sigma_m`` and ``init_velocity_sigma_m_s`` give the default initial
     covariance (per MCMF axis) when none is passed.
+
+    ``catalog_error`` is the horizontal error of each catalog landmark
+    (:class:`lunanet.nav.noise.CatalogErrorModel`, per source and growing with the radius):
+    the filter's prior of a new crater (``feature_prior_covariance`` with that horizontal
+    sigma and ``ekf.feature_sigma_vertical_m``) and the matcher's catalog term of the
+    predicted-centre covariance (a constant model replaces ``match.catalog_sigma_m``).
+    ``None``: one constant sigma, ``ekf.feature_sigma_horizontal_m`` in the filter and
+    ``match.catalog_sigma_m`` in the matcher.
     """
 
     ekf: EKFConfig = field(default_factory=EKFConfig)
     match: MatchConfig = field(default_factory=MatchConfig)
     init_position_sigma_m: float = 1000.0
     init_velocity_sigma_m_s: float = 1.0
+    catalog_error: CatalogErrorModel | None = None
 
     def __post_init__(self) -> None:
+        if self.catalog_error is not None and not isinstance(self.catalog_error,
+                                                             CatalogErrorModel):
+            raise ConfigError(f"NavigatorConfig.catalog_error must be a CatalogErrorModel or "
+                              f"None; got {type(self.catalog_error).__name__}")
         for name in ("init_position_sigma_m", "init_velocity_sigma_m_s"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
@@ -142,6 +162,26 @@ class Navigator:
         self.seed = int(seed)
         self._frame = -1
         self._t = 0.0
+        self._catalog_sigma: np.ndarray | None = None
+        # A constant landmark error is the matcher's own constant (per-crater sigmas also widen
+        # the matcher's RANSAC threshold crater by crater, which a constant does not need).
+        model = self.config.catalog_error
+        self._constant_error = model is not None and model.is_constant
+        self._match_config = (
+            replace(self.config.match, catalog_sigma_m=model.head2010.s0_m)
+            if self._constant_error else self.config.match
+        )
+
+    @property
+    def catalog_sigma_m(self) -> np.ndarray | None:
+        """Horizontal 1-sigma (m) of every catalog crater under ``config.catalog_error``
+        (row order of :attr:`catalog`), or ``None`` without a model; computed once."""
+        model = self.config.catalog_error
+        if model is None:
+            return None
+        if self._catalog_sigma is None:
+            self._catalog_sigma = model.catalog_sigma_m(self.catalog)
+        return self._catalog_sigma
 
     @property
     def frame(self) -> int:
@@ -199,6 +239,7 @@ class Navigator:
         pose = Pose(self.ekf.position, attitude)
         result: MatchResult | None = None
         matches: tuple[Match, ...] = ()
+        sigma_h = self.catalog_sigma_m
         if dets:
             result = match_craters(
                 dets,
@@ -206,8 +247,9 @@ class Navigator:
                 self.camera,
                 pose,
                 position_sigma_m=self.ekf.position_covariance,
-                config=self.config.match,
+                config=self._match_config,
                 seed=self.seed * 1_000_003 + self._frame,
+                catalog_sigma_m=None if self._constant_error else sigma_h,
             )
             matches = tuple(result.matches)
         t2 = time.perf_counter()
@@ -220,15 +262,20 @@ class Navigator:
             # Remove that offset, predicted at the estimated pose from the catalog rim: left
             # in, it biased the filter (mean NEES 12.5 instead of 6.9 over 6 runs with exact
             # synthetic detections).
-            centers = self.catalog.positions_m[[m.catalog_index for m in matches]]
+            rows = [m.catalog_index for m in matches]
+            centers = self.catalog.positions_m[rows]
             center_px, _ = project_points(self.camera, pose, centers)
+            sv = self.config.ekf.feature_sigma_vertical_m
             obs = []
-            for m, c_px, c_m in zip(matches, center_px, centers, strict=True):
+            for j, (m, c_px, c_m) in enumerate(zip(matches, center_px, centers, strict=True)):
                 shift = np.array([m.expected.x, m.expected.y]) - c_px
                 if not np.all(np.isfinite(shift)):
                     shift = np.zeros(2)
                 xy = np.array([m.detection.x, m.detection.y]) - shift
-                obs.append(CraterObservation(int(m.catalog_id), xy, c_m))
+                cov = None
+                if sigma_h is not None and not self.ekf.has_feature(int(m.catalog_id)):
+                    cov = feature_prior_covariance(c_m, sigma_h[rows[j]], sv)
+                obs.append(CraterObservation(int(m.catalog_id), xy, c_m, cov))
             report = self.ekf.update(pose.R, obs)
             accepted = tuple(int(i) for i in report.accepted_ids)
         t3 = time.perf_counter()

@@ -64,7 +64,7 @@ import shutil
 import tempfile
 import threading
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -771,6 +771,19 @@ def _tifs(path: Path) -> list[Path]:
     return []
 
 
+def _named_dem(p: Path, source: str, verify: bool, problem: Callable[[Path, str], str]
+               ) -> tuple[list[Path], str, Path]:
+    """The GeoTIFFs at a path the user named (``files, source, folder``); ``problem(p, what)``
+    is the error message when there are none."""
+    files = _tifs(p)
+    if not files:
+        what = "does not exist" if not p.exists() else "holds no .tif/.tiff file"
+        raise DataNotFoundError(problem(p, what))
+    if verify:
+        _verify_known(files)
+    return files, source, p if p.is_dir() else p.parent
+
+
 def _verify_known(files: list[Path]) -> None:
     """Check the pixels of files named like a GLD100 band file against their known SHA-256."""
     from lunanet.render import mosaic
@@ -839,31 +852,15 @@ def find_dem_files(
     """
     looked: list[str] = []
     if dem_dir is not None:
-        p = Path(dem_dir).expanduser()
-        files = _tifs(p)
-        if not files:
-            what = "does not exist" if not p.exists() else "holds no .tif/.tiff file"
-            raise DataNotFoundError(
-                f"the given DEM path {p} {what}; give a DEM GeoTIFF or a folder holding one "
-                f"(e.g. the GLD100 band files gld100_64ppd_S50_N50_*.tif)"
-            )
-        if verify:
-            _verify_known(files)
-        return files, "explicit path", p if p.is_dir() else p.parent
+        return _named_dem(Path(dem_dir).expanduser(), "explicit path", verify, lambda p, what: (
+            f"the given DEM path {p} {what}; give a DEM GeoTIFF or a folder holding one "
+            f"(e.g. the GLD100 band files gld100_64ppd_S50_N50_*.tif)"))
     env = os.environ.get(ENV_DEM_DIR)
     if env:
-        p = Path(env).expanduser()
-        files = _tifs(p)
-        if not files:
-            what = "does not exist" if not p.exists() else "holds no .tif/.tiff file"
-            raise DataNotFoundError(
-                f"{ENV_DEM_DIR}={p} {what}; point it at a DEM GeoTIFF or a folder holding one "
-                f"(e.g. the GLD100 band files gld100_64ppd_S50_N50_*.tif), or unset it to use "
-                f"the user cache {dem_cache_dir()} or the shipped region"
-            )
-        if verify:
-            _verify_known(files)
-        return files, ENV_DEM_DIR, p if p.is_dir() else p.parent
+        return _named_dem(Path(env).expanduser(), ENV_DEM_DIR, verify, lambda p, what: (
+            f"{ENV_DEM_DIR}={p} {what}; point it at a DEM GeoTIFF or a folder holding one "
+            f"(e.g. the GLD100 band files gld100_64ppd_S50_N50_*.tif), or unset it to use "
+            f"the user cache {dem_cache_dir()} or the shipped region"))
     looked.append(f"${ENV_DEM_DIR}: not set")
     cache = dem_cache_dir()
     files = _tifs(cache)

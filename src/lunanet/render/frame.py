@@ -202,28 +202,65 @@ def _grid_rays(camera: Camera, mx0: int, mx1: int, my0: int, my1: int):
     return rays, xs, ys
 
 
-def _ray_sphere(origin: np.ndarray, rays: np.ndarray, radius: float, ref: np.ndarray | None = None):
-    """Nearest intersections of unit rays ``(..., 3)`` from ``origin`` with a sphere.
+def _crater_window(e: np.ndarray, xs: np.ndarray, ys: np.ndarray, wx: int, hx: int
+                   ) -> tuple[int, int, int, int] | None:
+    """Pixel window ``(x0, y0, x1, y1)`` of the grid (``xs``, ``ys``: pixel coordinates of its
+    columns and rows; ``wx`` x ``hx`` px) that a crater's image ellipse ``e`` can reach: its
+    bounding square of half-side ``a``; the whole grid when the ellipse is not finite (the rim
+    crosses the camera plane); None when the square misses the grid."""
+    if not np.all(np.isfinite(e)):
+        return 0, 0, wx, hx
+    x0 = max(int(np.floor(e[0] - e[2] - xs[0])), 0)
+    x1 = min(int(np.ceil(e[0] + e[2] - xs[0])) + 1, wx)
+    y0 = max(int(np.floor(e[1] - e[2] - ys[0])), 0)
+    y1 = min(int(np.ceil(e[1] + e[2] - ys[0])) + 1, hx)
+    if x1 <= x0 or y1 <= y0:
+        return None
+    return x0, y0, x1, y1
 
-    Returns the hit points relative to ``ref`` (default: the origin of MCMF), and a mask of the
-    rays that hit; rays that miss get their closest approach.
+
+def _shade(surf: np.ndarray, view: np.ndarray, albedo: np.ndarray, hit: np.ndarray,
+           s: np.ndarray, el: float, phi: float, g_unit: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """Calibrated radiance and sunlit fraction of a grid of surface points (float32).
+
+    Normals by central differences of ``surf`` (H, W, 3; m, relative to a point near the
+    image centre), the lunar-Lambert reflectance towards ``view`` (unit vectors to the camera)
+    under the sun ``s`` (MCMF unit vector, elevation ``el`` rad at the image centre
+    ``g_unit``), cast shadows along the sun's image direction ``phi`` (rad), ambient light in
+    the shadows, scaled so that a flat :data:`ALBEDO_REF` surface under this sun reads
+    :data:`RADIANCE_REF`; points off the Moon (``~hit``) are 0. Shared by the synthetic and
+    the real-terrain renderers.
     """
-    b = rays @ origin
-    disc = b * b - (float(origin @ origin) - radius * radius)
-    hit = (disc > 0) & (b < 0)
-    t = -b - np.sqrt(np.maximum(disc, 0.0))
-    t = np.where(hit, t, -b)  # closest approach for misses (masked out later)
-    shift = origin if ref is None else origin - ref
-    return rays * t[..., None] + shift, hit
-
-
-def _tangent_axes(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    # Same convention as lunanet.camera (east, north), robust at the poles.
-    east = np.stack([-up[:, 1], up[:, 0], np.zeros(len(up))], axis=-1)
-    polar = np.linalg.norm(east, axis=-1) < 1e-12
-    east[polar] = [0.0, 1.0, 0.0]
-    east /= np.linalg.norm(east, axis=-1, keepdims=True)
-    return east, np.cross(up, east)
+    dx = np.empty_like(surf)
+    dy = np.empty_like(surf)
+    dx[:, 1:-1] = surf[:, 2:] - surf[:, :-2]
+    dx[:, 0], dx[:, -1] = dx[:, 1], dx[:, -2]
+    dy[1:-1] = surf[2:] - surf[:-2]
+    dy[0], dy[-1] = dy[1], dy[-2]
+    # dy x dx points away from the Moon (image x right, y down, boresight into the ground).
+    nx = dy[..., 1] * dx[..., 2] - dy[..., 2] * dx[..., 1]
+    ny = dy[..., 2] * dx[..., 0] - dy[..., 0] * dx[..., 2]
+    nz = dy[..., 0] * dx[..., 1] - dy[..., 1] * dx[..., 0]
+    del dx, dy
+    inv = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz + np.float32(1e-30))
+    s32 = s.astype(np.float32)
+    mu0 = (nx * s32[0] + ny * s32[1] + nz * s32[2]) * inv
+    mu = (nx * view[..., 0] + ny * view[..., 1] + nz * view[..., 2]) * inv
+    phase = np.arccos(np.clip(view @ s32, -1.0, 1.0))
+    refl = lunar_lambert(albedo, mu0, mu, phase)
+    if el < np.radians(89.9):
+        m = ((g_unit - np.sin(el) * s) / np.cos(el)).astype(np.float32)
+        b = surf @ m
+        b[~hit] = -1e9
+        lit = cast_shadows(b, phi)
+    else:
+        lit = np.ones(hit.shape, dtype=np.float32)
+    rad = refl * lit + np.float32(AMBIENT) * albedo * (1.0 - lit)
+    ref = float(lunar_lambert(ALBEDO_REF, np.sin(el), 1.0, np.pi / 2 - el))
+    rad *= np.float32(RADIANCE_REF / ref)
+    rad[~hit] = 0.0
+    return rad, lit
 
 
 @lru_cache(maxsize=256)
@@ -261,8 +298,10 @@ def _validate(pose, camera, sun, mask_width_px, mask_min_radius_px, mask_source)
         raise ConfigError(
             f"unknown mask_source {mask_source!r}; accepted: {', '.join(MASK_SOURCES)}"
         )
-    if int(mask_width_px) != mask_width_px or mask_width_px < 1:
-        raise ConfigError(f"mask_width_px must be a whole number >= 1; got {mask_width_px}")
+    side = min(camera.width, camera.height)
+    if int(mask_width_px) != mask_width_px or not 1 <= mask_width_px <= side:
+        raise ConfigError(f"mask_width_px must be a whole number from 1 to the frame's side "
+                          f"({side} px); got {mask_width_px}")
     if not (np.isfinite(mask_min_radius_px) and mask_min_radius_px >= 0):
         raise ConfigError(f"mask_min_radius_px must be a number >= 0; got {mask_min_radius_px}")
 
@@ -274,8 +313,8 @@ def _check_options(stray_light, roughness, truth_min_radius_px, seed) -> None:
         raise ConfigError(f"roughness must be a finite number >= 0; got {roughness}")
     if not (np.isfinite(truth_min_radius_px) and truth_min_radius_px >= 0):
         raise ConfigError(f"truth_min_radius_px must be >= 0; got {truth_min_radius_px}")
-    if int(seed) != seed:
-        raise ConfigError(f"seed must be an integer; got {seed!r}")
+    if int(seed) != seed or seed < 0:
+        raise ConfigError(f"seed must be a whole number >= 0; got {seed!r}")
 
 
 # ------------------------------------------------------------------------- rendering
@@ -288,7 +327,7 @@ def _crater_homographies(craters: TrueCraters, camera: Camera, pose: Pose):
     c = craters.center_m
     n = len(c)
     up = c / np.linalg.norm(c, axis=1, keepdims=True)
-    east, north = _tangent_axes(up)
+    east, north = moon.tangent_axes(up)
     kr = camera.K @ pose.R
     cols = (east @ kr.T, north @ kr.T, (c - pose.position) @ kr.T)  # columns of H
     adj = np.empty((n, 3, 3))
@@ -433,16 +472,10 @@ def _add_rays(imm, craters, camera, pose, xs, ys, tex):
     for k in range(len(sel)):
         if not ok[k]:
             continue
-        e = ell[k]
-        if np.all(np.isfinite(e)):
-            x0 = max(int(np.floor(e[0] - e[2] - xs[0])), 0)
-            x1 = min(int(np.ceil(e[0] + e[2] - xs[0])) + 1, wx)
-            y0 = max(int(np.floor(e[1] - e[2] - ys[0])), 0)
-            y1 = min(int(np.ceil(e[1] + e[2] - ys[0])) + 1, hx)
-            if x1 <= x0 or y1 <= y0:
-                continue
-        else:
-            x0, y0, x1, y1 = 0, 0, wx, hx
+        box = _crater_window(ell[k], xs, ys, wx, hx)
+        if box is None:
+            continue
+        x0, y0, x1, y1 = box
         u, v, _ = _plane_coords(
             hinv[k], xs[x0], ys[y0], np.arange(x1 - x0, dtype=np.float32)[None, :],
             np.arange(y1 - y0, dtype=np.float32)[:, None], sub.radius_m[k],
@@ -680,7 +713,7 @@ def render_radiance(
     nadir_u = origin / dist
 
     # Image centre on the ground, sun direction and its direction in the image.
-    g, g_hit = _ray_sphere(origin, pose.R[2][None], moon.RADIUS_M)
+    g, g_hit = moon.ray_sphere(origin, pose.R[2][None], moon.RADIUS_M)
     g_unit = g[0] / np.linalg.norm(g[0]) if g_hit[0] else nadir_u
     g_pt = g_unit * moon.RADIUS_M
     s = sun_vector(sun, g_unit)
@@ -704,7 +737,7 @@ def render_radiance(
     my1 = _BASE_MARGIN_PX + int(np.ceil(shadow_px * max(0.0, sph)))
     rays_cam, xs, ys = _grid_rays(camera, mx0, mx1, my0, my1)
     rays = rays_cam @ pose.R  # camera -> MCMF
-    rel, hit = _ray_sphere(origin, rays, moon.RADIUS_M, g_pt)
+    rel, hit = moon.ray_sphere(origin, rays, moon.RADIUS_M, g_pt)
     rel = rel.astype(np.float32)  # ground points relative to the image centre, m
     shape = hit.shape
     hx, wx = shape
@@ -736,36 +769,8 @@ def render_radiance(
     albedo = _albedo(tri, mare, gsd, shape)
     albedo *= 1.0 + np.minimum(imm, 1.0)
 
-    # Shading: normals of the draped surface by central differences (float32 is ample for
-    # points relative to the image centre).
-    surf = rel + unit * h[..., None]
-    dx = np.empty_like(surf)
-    dy = np.empty_like(surf)
-    dx[:, 1:-1] = surf[:, 2:] - surf[:, :-2]
-    dx[:, 0], dx[:, -1] = dx[:, 1], dx[:, -2]
-    dy[1:-1] = surf[2:] - surf[:-2]
-    dy[0], dy[-1] = dy[1], dy[-2]
-    # dy x dx points away from the Moon (image x right, y down, boresight into the ground).
-    nx = dy[..., 1] * dx[..., 2] - dy[..., 2] * dx[..., 1]
-    ny = dy[..., 2] * dx[..., 0] - dy[..., 0] * dx[..., 2]
-    nz = dy[..., 0] * dx[..., 1] - dy[..., 1] * dx[..., 0]
-    inv = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz + np.float32(1e-30))
-    s32 = s.astype(np.float32)
-    mu0 = (nx * s32[0] + ny * s32[1] + nz * s32[2]) * inv
-    mu = (nx * view[..., 0] + ny * view[..., 1] + nz * view[..., 2]) * inv
-    phase = np.arccos(np.clip(view @ s32, -1.0, 1.0))
-    refl = lunar_lambert(albedo, mu0, mu, phase)
-    if el < np.radians(89.9):
-        m = ((g_unit - np.sin(el) * s) / np.cos(el)).astype(np.float32)
-        b = surf @ m
-        b[~hit] = -1e9
-        lit = cast_shadows(b, phi)
-    else:
-        lit = np.ones(shape, dtype=np.float32)
-    rad = refl * lit + np.float32(AMBIENT) * albedo * (1.0 - lit)
-    ref = float(lunar_lambert(ALBEDO_REF, np.sin(el), 1.0, np.pi / 2 - el))
-    rad *= np.float32(RADIANCE_REF / ref)
-    rad[~hit] = 0.0
+    # Shading of the draped surface (float32 is ample for points relative to the image centre).
+    rad, lit = _shade(rel + unit * h[..., None], view, albedo, hit, s, el, phi, g_unit)
 
     # Crop to the camera grid; stray light.
     sl = (slice(my0, my0 + camera.height), slice(mx0, mx0 + camera.width))

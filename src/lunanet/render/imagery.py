@@ -11,9 +11,11 @@ validation 80W-50W, test 80E-100E, all 35S-35N, 0.0625 deg/px; see its README):
 * :func:`wac_tile_centres` the fixed evaluation tiling of a region (stride 128 px);
 * :func:`sample_wac_centres` random frames for training, kept out of the excluded bands.
 
-Data rules (the project's protocol): nothing is trained or tuned on the test region, and no
-training frame may overlap :data:`TRAIN_EXCLUDED_LON_DEG` (the test strip 80-100 E with a 5 deg
-margin, and the simulator's held-out band 150-180 E).
+Data rules (the project's protocol, :mod:`lunanet.protocol`, where :data:`WAC_REGIONS` and
+:data:`TRAIN_EXCLUDED_LON_DEG` are defined and from where they are re-exported here): nothing is
+trained or tuned on the test region, and no training frame may overlap
+:data:`TRAIN_EXCLUDED_LON_DEG` (the test strip 80-100 E with a 5 deg margin, and the simulator's
+held-out band 150-180 E).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from lunanet.errors import ConfigError, DataNotFoundError, GeometryError
+from lunanet.protocol import TRAIN_EXCLUDED_LON_DEG, WAC_REGIONS
 from lunanet.render.ortho import OrthoGrid, ortho_truth
 
 __all__ = [
@@ -53,18 +56,8 @@ __all__ = [
 ENV_REAL_DIR = "LUNANET_REAL_DIR"
 """Environment variable naming the folder of the real data set (``wac_mosaic_1900m/`` ...)."""
 
-#: WAC mosaic regions: split -> (file name, lon_min, lon_max, lat_min, lat_max), deg.
-WAC_REGIONS: dict[str, tuple[str, float, float, float, float]] = {
-    "train": ("wac_gmm_0.0625deg_train_W050_E080_S35_N35.tif", -50.0, 80.0, -35.0, 35.0),
-    "val": ("wac_gmm_0.0625deg_val_W080_W050_S35_N35.tif", -80.0, -50.0, -35.0, 35.0),
-    "test": ("wac_gmm_0.0625deg_test_E080_E100_S35_N35.tif", 80.0, 100.0, -35.0, 35.0),
-}
 WAC_GSD_M = float(np.radians(0.0625) * 1737400.0)
 """Native ground sample of the WAC regions at the equator, m/px (1895 m)."""
-
-#: East-longitude bands (deg) that no training frame may overlap: the WAC test strip with a
-#: 5 deg margin, and the simulator's held-out band.
-TRAIN_EXCLUDED_LON_DEG: tuple[tuple[float, float], ...] = ((75.0, 105.0), (150.0, 180.0))
 
 _WAC_DIR = "wac_mosaic_1900m"
 

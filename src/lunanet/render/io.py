@@ -7,41 +7,17 @@ from __future__ import annotations
 
 import os
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
 
 from lunanet.camera import Camera
-from lunanet.errors import ConfigError
+from lunanet.files import write_png  # the one PNG writer, re-exported here
 from lunanet.render.frame import Frame, pose_over, render_frame
 from lunanet.render.photometry import Sun
 from lunanet.world import World, default_world
 
 __all__ = ["draw_truth", "frame_sheet", "render_to_files", "write_png"]
-
-
-def write_png(path: str | os.PathLike, image: np.ndarray) -> Path:
-    """Write an 8-bit grayscale or RGB image as PNG (parent folders are created).
-
-    Written to a temporary file and renamed, so a reader never sees half a file.
-    """
-    path = Path(path)
-    if path.suffix.lower() != ".png":
-        raise ConfigError(f"output image must be a .png file; got {path}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    img = np.asarray(image)
-    if img.dtype != np.uint8:
-        raise ConfigError(f"PNG images are written from uint8 arrays; got {img.dtype}")
-    if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
-    ok, buf = cv2.imencode(".png", img)
-    if not ok:  # pragma: no cover - OpenCV encodes any uint8 image
-        raise ConfigError(f"could not encode {path} as PNG")
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(buf.tobytes())
-    os.replace(tmp, path)
-    return path
 
 
 def draw_truth(

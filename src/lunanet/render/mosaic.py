@@ -124,12 +124,7 @@ def read_projection(ds) -> _Projection:
 def _ground_latlon(camera: Camera, pose: Pose) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ys, xs = np.mgrid[0:camera.height, 0:camera.width].astype(float)
     rays = camera.pixel_rays(np.stack([xs, ys], axis=-1)) @ pose.R
-    o = pose.position
-    b = rays @ o
-    disc = b * b - (o @ o - moon.RADIUS_M**2)
-    hit = (disc > 0) & (b < 0)
-    t = -b - np.sqrt(np.maximum(disc, 0.0))
-    pts = o + np.where(hit, t, -b)[..., None] * rays
+    pts, hit = moon.ray_sphere(pose.position, rays, moon.RADIUS_M)
     lat = np.degrees(np.arcsin(np.clip(pts[..., 2] / np.linalg.norm(pts, axis=-1), -1, 1)))
     lon = np.degrees(np.arctan2(pts[..., 1], pts[..., 0]))
     lat[~hit] = np.nan

@@ -123,7 +123,7 @@ from lunanet.camera import Camera, Pose, project_craters, project_points
 from lunanet.errors import ConfigError, GeometryError
 from lunanet.render import frame as _fr
 from lunanet.render.mask import draw_rings
-from lunanet.render.photometry import Sun, cast_shadows, lunar_lambert, sun_vector
+from lunanet.render.photometry import Sun, sun_vector
 from lunanet.render.terrain import REACH, TriplanarSampler, crater_morphometry, noise_texture
 from lunanet.world import RealWorld, TrueCraters, mare_fraction
 
@@ -419,7 +419,7 @@ def _geometry(pose: Pose, camera: Camera, sun: Sun | None, dem, pyr: _Pyramid) -
     dist = float(np.linalg.norm(origin))
     nadir_u = origin / dist
     r_m = moon.RADIUS_M
-    g, g_hit = _fr._ray_sphere(origin, pose.R[2][None], r_m)
+    g, g_hit = moon.ray_sphere(origin, pose.R[2][None], r_m)
     g_unit = g[0] / np.linalg.norm(g[0]) if g_hit[0] else nadir_u
     g_pt = g_unit * r_m
     gsd = float(np.linalg.norm(g_pt - origin)) / camera.focal_px
@@ -476,7 +476,7 @@ def _geometry(pose: Pose, camera: Camera, sun: Sun | None, dem, pyr: _Pyramid) -
     gx, gy = np.meshgrid(np.linspace(0, w - 1, 17), np.linspace(0, h - 1, 17))
     probe = np.concatenate([np.stack([bx, by], -1), np.stack([gx.ravel(), gy.ravel()], -1)])
     pr = camera.pixel_rays(probe) @ pose.R
-    pts, phit = _fr._ray_sphere(origin, pr, r_m)
+    pts, phit = moon.ray_sphere(origin, pr, r_m)
     inner = phit[len(bx):]
     if not np.any(inner):
         raise GeometryError("the camera does not see the Moon: no pixel ray meets the surface")
@@ -681,16 +681,10 @@ def _add_halos(imm, craters: TrueCraters, camera, pose, xs, ys) -> None:
     for k in range(len(craters)):
         if not ok[k] or boost[k] <= 0:
             continue
-        e = ell[k]
-        if not np.all(np.isfinite(e)):
-            x0, y0, x1, y1 = 0, 0, wx, hx
-        else:
-            x0 = max(int(np.floor(e[0] - e[2] - xs[0])), 0)
-            x1 = min(int(np.ceil(e[0] + e[2] - xs[0])) + 1, wx)
-            y0 = max(int(np.floor(e[1] - e[2] - ys[0])), 0)
-            y1 = min(int(np.ceil(e[1] + e[2] - ys[0])) + 1, hx)
-            if x1 <= x0 or y1 <= y0:
-                continue
+        box = _fr._crater_window(ell[k], xs, ys, wx, hx)
+        if box is None:
+            continue
+        x0, y0, x1, y1 = box
         u, v, _ = _fr._plane_coords(
             hinv[k], xs[x0], ys[y0], np.arange(x1 - x0, dtype=np.float32)[None, :],
             np.arange(y1 - y0, dtype=np.float32)[:, None], craters.radius_m[k],
@@ -713,7 +707,7 @@ def _rim_heights(dem, craters: TrueCraters, fallback: float) -> np.ndarray:
         return np.empty(0)
     c = craters.center_m
     up = c / np.linalg.norm(c, axis=1, keepdims=True)
-    east, north = _fr._tangent_axes(up)
+    east, north = moon.tangent_axes(up)
     t = np.linspace(0.0, 2 * np.pi, _RIM_POINTS, endpoint=False)
     q = (craters.radius_m / moon.RADIUS_M)[:, None, None] * (
         np.cos(t)[None, :, None] * east[:, None, :] + np.sin(t)[None, :, None] * north[:, None, :]
@@ -849,37 +843,9 @@ def render_real_radiance(
 
     # Shading of the true surface points, indexed by their ground position.
     surf = geo.rel + unit32 * (h_tot - np.float32(geo.h_ref))[..., None]
-    dx = np.empty_like(surf)
-    dy = np.empty_like(surf)
-    dx[:, 1:-1] = surf[:, 2:] - surf[:, :-2]
-    dx[:, 0], dx[:, -1] = dx[:, 1], dx[:, -2]
-    dy[1:-1] = surf[2:] - surf[:-2]
-    dy[0], dy[-1] = dy[1], dy[-2]
-    nx = dy[..., 1] * dx[..., 2] - dy[..., 2] * dx[..., 1]
-    ny = dy[..., 2] * dx[..., 0] - dy[..., 0] * dx[..., 2]
-    nz = dy[..., 0] * dx[..., 1] - dy[..., 1] * dx[..., 0]
-    del dx, dy
-    inv = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz + np.float32(1e-30))
     view = (origin - geo.g_unit * rho).astype(np.float32) - surf
     view *= (1.0 / np.sqrt(np.einsum("...i,...i->...", view, view)))[..., None]
-    s = geo.sun_s
-    s32 = s.astype(np.float32)
-    mu0 = (nx * s32[0] + ny * s32[1] + nz * s32[2]) * inv
-    mu = (nx * view[..., 0] + ny * view[..., 1] + nz * view[..., 2]) * inv
-    phase = np.arccos(np.clip(view @ s32, -1.0, 1.0))
-    refl = lunar_lambert(albedo, mu0, mu, phase)
-    el = geo.el
-    if el < np.radians(89.9):
-        m = ((geo.g_unit - np.sin(el) * s) / np.cos(el)).astype(np.float32)
-        bsh = surf @ m
-        bsh[~hit] = -1e9
-        lit = cast_shadows(bsh, geo.phi)
-    else:
-        lit = np.ones(shape, dtype=np.float32)
-    rad = refl * lit + np.float32(_fr.AMBIENT) * albedo * (1.0 - lit)
-    ref = float(lunar_lambert(_fr.ALBEDO_REF, np.sin(el), 1.0, np.pi / 2 - el))
-    rad *= np.float32(_fr.RADIANCE_REF / ref)
-    rad[~hit] = 0.0
+    rad, lit = _fr._shade(surf, view, albedo, hit, geo.sun_s, geo.el, geo.phi, geo.g_unit)
 
     # Parallax: each camera pixel takes the draped value of the ground point its ray hits.
     mx, my, _, t_hit, _ = _intersect(geo, pose, camera, h_tot)

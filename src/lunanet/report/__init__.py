@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from lunanet.files import atomic_write_bytes
 from lunanet.report import plots
 from lunanet.report.html import Figure, render_html
 from lunanet.report.tables import (
@@ -31,7 +32,7 @@ from lunanet.report.tables import (
     summarize_runs,
     track_length_table,
 )
-from lunanet.sim.persistence import RunStore, atomic_write_bytes
+from lunanet.sim.persistence import RunStore
 from lunanet.sim.results import TrialResult
 from lunanet.sim.scenario import ScenarioConfig
 

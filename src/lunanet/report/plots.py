@@ -75,10 +75,13 @@ def _use_log(curves: Sequence[np.ndarray]) -> bool:
 
 
 def _finish(fig, path: str | Path) -> Path:
+    from lunanet.files import atomic_write
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=_DPI)
-    return path
+    fmt = path.suffix.lower().lstrip(".") or "png"
+    # checked and atomic like every output (lunanet.outputs): never over a link or an input
+    return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=_DPI, format=fmt),
+                        suffix=path.suffix)
 
 
 def _style(ax) -> None:

@@ -14,7 +14,6 @@ for a run interrupted and resumed any number of times.
 
 from __future__ import annotations
 
-import importlib
 import logging
 import os
 import time
@@ -84,20 +83,11 @@ class _TrialGroup:
 
 
 def _default_group_fn() -> GroupFn:
-    """``run_trajectory_group`` if the trial module has it, else ``run_trial`` per pair."""
-    try:
-        trial = importlib.import_module("lunanet.sim.trial")
-    except ModuleNotFoundError as exc:
-        if exc.name != "lunanet.sim.trial":
-            raise
-        raise LunaNetError(
-            "the closed-loop trial (lunanet.sim.trial.run_trial) is not available in this "
-            "installation, so no Monte Carlo run can be made"
-        ) from None
-    group = getattr(trial, "run_trajectory_group", None)
-    if group is not None:
-        return group
-    return group_from_trial_fn(trial.run_trial)
+    """:func:`lunanet.sim.trial.run_trajectory_group` (imported on first use: the closed loop
+    brings the renderer and the filter)."""
+    from lunanet.sim.trial import run_trajectory_group
+
+    return run_trajectory_group
 
 
 @dataclass(frozen=True)

@@ -10,9 +10,10 @@ Layout of a run folder ``DIR``::
 A trial is *finished* when its JSON exists and verifies: the JSON parses, its own checksum
 matches, its key and config digest are the run's, the .npz exists with the recorded SHA-256 and
 holds every array. Both files are written to a temporary file in the same folder, flushed to
-disk and renamed over the final name (``os.replace`` is atomic on POSIX and Windows), the
-.npz first and the JSON last, so the JSON is the commit marker: a run killed at any instant
-leaves either a finished trial or one that is detected as unfinished and run again.
+disk and renamed over the final name (:func:`lunanet.files.atomic_write_bytes`, re-exported
+here; ``os.replace`` is atomic on POSIX and Windows), the .npz first and the JSON last, so the
+JSON is the commit marker: a run killed at any instant leaves either a finished trial or one
+that is detected as unfinished and run again.
 """
 
 from __future__ import annotations
@@ -20,8 +21,6 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import os
-import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -29,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from lunanet.errors import ConfigError
+from lunanet.files import atomic_write_bytes
 from lunanet.sim.results import TrialResult
 from lunanet.sim.scenario import ScenarioConfig, load_config
 
@@ -63,26 +63,6 @@ def trial_stem(key: TrialKey) -> str:
     detector, brightness, seed = key
     b = repr(float(brightness)).replace(".", "p").replace("-", "m").replace("+", "")
     return f"{detector}__b{b}__s{int(seed):06d}"
-
-
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically: temporary file in the same folder, fsync, rename.
-
-    Readers see either the old file or the complete new one, never a partial write.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600 files; results are meant to be shared
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _jsonable(value: Any) -> Any:

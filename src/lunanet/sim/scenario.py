@@ -3,7 +3,8 @@
 Defaults are the architecture's default scenario (``ARCHITECTURE.md``): 80-120 km near-circular
 orbits, 120 frames at 2.5 s, a 256x256 70-degree nadir camera, sun elevation 15-45 degrees,
 IMU noise 0.1 m/s^2 per axis, catalog error 100 m / 5 %, and both filter starts.
-Loaded from and saved to TOML.
+Loaded from and saved to TOML. The navigator's noise figures (detection pixel noise, catalog
+landmark error) each come from one field of ``[filter]`` (:class:`FilterConfig`).
 
 The world is the real one by default (``[world] kind = "real"``, or the shorthand
 ``world = "real"``): the GLD100 terrain of :func:`lunanet.render.dem.load_dem` (``dem_dir``,
@@ -23,25 +24,30 @@ import hashlib
 import json
 import tomllib
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from lunanet.detect.registry import DETECTOR_NAMES  # the one list of detector names
 from lunanet.errors import ConfigError
+
+if TYPE_CHECKING:
+    from lunanet.nav.noise import CatalogErrorModel
 
 __all__ = [
     "CameraConfig",
+    "CatalogErrorConfig",
     "FilterConfig",
     "OrbitConfig",
     "ScenarioConfig",
+    "SourceErrorConfig",
     "SunConfig",
     "WORLD_KINDS",
     "WorldConfig",
     "load_config",
 ]
 
-DETECTOR_NAMES = ("lunanet", "trinary", "truth")
 WORLD_KINDS = ("real", "synthetic")
 
 
@@ -99,14 +105,94 @@ class WorldConfig(_Model):
     background: bool = True
 
 
+class SourceErrorConfig(_Model):
+    """Horizontal landmark error of one catalog source: ``sqrt(s0_m^2 + (k_radius R)^2)`` m."""
+
+    s0_m: float = Field(ge=0.0)
+    k_radius: float = Field(0.0, ge=0.0, lt=1.0)
+
+    @model_validator(mode="after")
+    def _not_zero(self) -> SourceErrorConfig:
+        if self.s0_m == 0 and self.k_radius == 0:
+            raise ValueError("s0_m or k_radius must be > 0 (a zero sigma makes the landmark "
+                             "prior singular)")
+        return self
+
+
+class CatalogErrorConfig(_Model):
+    """Per-source horizontal error of catalog landmarks (:class:`CatalogErrorModel`)."""
+
+    head2010: SourceErrorConfig
+    povilaitis2018: SourceErrorConfig
+
+    def model(self) -> CatalogErrorModel:
+        from lunanet.nav.noise import CatalogErrorModel  # lazy: lunanet.sim imports lightly
+
+        return CatalogErrorModel.from_dict(self.model_dump())
+
+
+CATALOG_ERROR_KEYS = (*DETECTOR_NAMES, "default")
+_SOURCES = ("head2010", "povilaitis2018")  # lunanet.catalog.SOURCES (not imported: light module)
+
+
 class FilterConfig(_Model):
-    """EKF noises and start. ``perturbed`` starts 1 km and 1 m/s per axis off (1-sigma draws)."""
+    """EKF noises and start. ``perturbed`` starts 1 km and 1 m/s per axis off (1-sigma draws).
+
+    One source for each noise figure of the navigator (filter, matcher and bound):
+
+    * ``pixel_sigma_px``: a detected centre's error per image axis (the filter's measurement
+      noise and the matcher's ``detection_sigma_px``);
+    * ``feature_sigma_m``: a catalog landmark's vertical error, and its horizontal error
+      wherever no ``catalog_error`` model applies (the filter's prior and the matcher's
+      ``catalog_sigma_m``);
+    * ``catalog_error``: per-crater horizontal landmark error models
+      (:class:`lunanet.nav.noise.CatalogErrorModel`, ``sqrt(s0^2 + (k R)^2)`` per source),
+      keyed by detector name or ``"default"`` (any other detector). A table with the source
+      names directly (``[filter.catalog_error] head2010 = {s0_m = .., k_radius = ..}``) is
+      the ``"default"`` entry. ``None`` (not given): in the real world the measured figures
+      of :data:`lunanet.nav.noise.MEASURED_REAL_CATALOG_ERROR` for the detectors it holds,
+      else (the truth detector, the synthetic world) the constant ``feature_sigma_m``.
+    """
 
     accel_sigma_m_s2: float = Field(0.1, gt=0.0)
     pixel_sigma_px: float = Field(1.0, gt=0.0)
     feature_sigma_m: float = Field(100.0, gt=0.0)
     init_position_sigma_m: float = Field(1000.0, gt=0.0)
     init_velocity_sigma_m_s: float = Field(1.0, gt=0.0)
+    catalog_error: dict[str, CatalogErrorConfig] | None = None
+
+    @field_validator("catalog_error", mode="before")
+    @classmethod
+    def _catalog_error_default(cls, v):
+        # A bare per-source table is the "default" entry.
+        if isinstance(v, dict) and v and set(v) <= set(_SOURCES):
+            return {"default": v}
+        return v
+
+    @field_validator("catalog_error")
+    @classmethod
+    def _catalog_error_keys(cls, v):
+        if v is not None:
+            bad = sorted(set(v) - set(CATALOG_ERROR_KEYS))
+            if bad:
+                raise ValueError(f"unknown catalog_error key(s) {bad}; accepted: "
+                                 f"{', '.join(CATALOG_ERROR_KEYS)} (or the source names "
+                                 f"{', '.join(_SOURCES)} for one model)")
+        return v
+
+    def catalog_error_model(self, detector: str | None, world_kind: str
+                            ) -> CatalogErrorModel | None:
+        """The landmark error model of ``detector`` in a world of ``world_kind``, or ``None``
+        for the constant ``feature_sigma_m`` (see the class docstring for the order)."""
+        if self.catalog_error is not None:
+            entry = self.catalog_error.get(detector or "", self.catalog_error.get("default"))
+            if entry is not None:
+                return entry.model()
+        from lunanet.nav.noise import MEASURED_REAL_CATALOG_ERROR
+
+        if world_kind == "real" and detector in MEASURED_REAL_CATALOG_ERROR:
+            return MEASURED_REAL_CATALOG_ERROR[detector]
+        return None
 
 
 class ScenarioConfig(_Model):

@@ -43,14 +43,16 @@ from lunanet.camera import Camera, nadir_pose
 from lunanet.catalog import CraterCatalog, load_catalog
 from lunanet.catalog.catalog import catalog_on_dem
 from lunanet.coverage import footprint_margin_deg, world_coverage, world_info
+from lunanet.detect.registry import get_detector, run_detector
 from lunanet.errors import ConfigError, GeometryError
+from lunanet.match import MatchConfig
 from lunanet.nav.bounds import crater_pcrb
-from lunanet.nav.ekf import EKFConfig
+from lunanet.nav.ekf import EKFConfig, feature_prior_covariance
 from lunanet.nav.navigator import Navigator, NavigatorConfig
 from lunanet.orbit import Trajectory, circular_orbit_state, propagate, sample_initial_conditions
-from lunanet.sim.evaluate_matcher import MatchFrame, detection_truth_ids, lies_on_crater_rim
 from lunanet.sim.results import TrialResult
 from lunanet.sim.scenario import ScenarioConfig
+from lunanet.sim.truth import MatchFrame, detection_truth_ids, lies_on_crater_rim
 
 __all__ = [
     "TrajectorySetup",
@@ -121,18 +123,13 @@ _DETECTORS: dict[str, object] = {}
 
 
 def make_detector(name: str):
-    """The detector called ``name`` ("lunanet", "trinary", "truth"), one per process.
+    """The detector of the registry called ``name`` ("lunanet", "trinary", "truth"), one per
+    process (:func:`lunanet.detect.get_detector`).
 
     The U-Net is pinned to one torch thread so that a trial gives the same bits in-process,
     in joblib workers and on a dask cluster.
     """
-    if name == "truth":
-        from lunanet.sim.evaluate_matcher import TruthDetector
-
-        return TruthDetector()
     if name not in _DETECTORS:
-        from lunanet.detect import get_detector
-
         # One torch thread: the detector's default of two oversubscribes the cores when the
         # Monte Carlo runs one worker per core (measured: ~240 ms instead of ~60 ms per frame).
         kwargs = {"threads": 1} if name == "lunanet" else {}
@@ -223,7 +220,10 @@ class TrajectorySetup:
     def render_seed(self, k: int) -> int:
         return int(np.random.default_rng([self.seed, _RENDER, k]).integers(2**31))
 
-    def navigator_config(self) -> NavigatorConfig:
+    def navigator_config(self, detector: str | None = None) -> NavigatorConfig:
+        """The navigator settings of ``detector`` in this trial: every noise figure from
+        ``config.filter`` (:class:`lunanet.sim.scenario.FilterConfig`), the landmark error
+        model by detector and world (:meth:`FilterConfig.catalog_error_model`)."""
         f = self.config.filter
         return NavigatorConfig(
             ekf=EKFConfig(
@@ -232,8 +232,11 @@ class TrajectorySetup:
                 feature_sigma_horizontal_m=f.feature_sigma_m,
                 feature_sigma_vertical_m=f.feature_sigma_m,
             ),
+            match=MatchConfig(detection_sigma_px=f.pixel_sigma_px,
+                              catalog_sigma_m=f.feature_sigma_m),
             init_position_sigma_m=f.init_position_sigma_m,
             init_velocity_sigma_m_s=f.init_velocity_sigma_m_s,
+            catalog_error=f.catalog_error_model(detector, self.world_kind),
         )
 
 
@@ -255,8 +258,13 @@ class _Recorder:
         self.false = np.zeros(n, dtype=np.int64)
         self.wrong = np.zeros(n, dtype=np.int64)
         self.tracks: dict[int, int] = {}
-        self.bound_obs: list[list[tuple[int, np.ndarray]]] = []
+        self.bound_obs: list[list[tuple]] = []
         self.elapsed = 0.0
+        # The bound's crater priors: the navigator's landmark error model (None: its default).
+        cfg = setup.navigator_config(detector)
+        self.sigma_h = (None if cfg.catalog_error is None
+                        else cfg.catalog_error.catalog_sigma_m(setup.world.catalog))
+        self.sigma_v = cfg.ekf.feature_sigma_vertical_m
 
     def record(self, k: int, est, true_ids: np.ndarray, truth, frame_truth) -> None:
         tr = self.setup.trajectory
@@ -281,12 +289,16 @@ class _Recorder:
                 det = np.array([d.x, d.y, d.a, d.b, d.theta])
                 self.wrong[k] += not lies_on_crater_rim(det, int(m.catalog_id), frame_truth)
             elif int(m.catalog_id) in centers:
-                obs.append((int(m.catalog_id), centers[int(m.catalog_id)]))
+                c = centers[int(m.catalog_id)]
+                prior = (None if self.sigma_h is None else
+                         feature_prior_covariance(c, self.sigma_h[int(m.catalog_id)],
+                                                  self.sigma_v))
+                obs.append((int(m.catalog_id), c, prior))
         self.bound_obs.append(obs)
 
     def result(self) -> TrialResult:
         s = self.setup
-        cfg = s.navigator_config()
+        cfg = s.navigator_config(self.detector)
         bound = crater_pcrb(
             s.trajectory.position,
             np.stack([p.R for p in s.poses]),
@@ -359,8 +371,8 @@ def run_trajectory_group(
             navs[d, b] = Navigator(
                 cam,
                 cat,
-                None if d == "truth" else dets[d],
-                setup.navigator_config(),
+                None,  # detections come from run_detector below
+                setup.navigator_config(d),
                 position=setup.x0_position,
                 velocity=setup.x0_velocity,
                 seed=int(np.random.default_rng([seed, _MATCH]).integers(2**31)),
@@ -383,35 +395,28 @@ def run_trajectory_group(
                 np.asarray(rad.truth.catalog_id).reshape(-1),
                 None,
             )
-            truth_dets, origin = None, None
-            if "truth" in dets:
-                # The truth detector knows each detection's origin: exact identities.
-                truth_dets, origin = dets["truth"].detect_frame_with_origin(
-                    frame_truth,
-                    seed=int(np.random.default_rng([seed, _TRUTH_DET, k]).integers(2**31)),
-                    width=cam.width,
-                    height=cam.height,
-                )
+            truth_seed = int(np.random.default_rng([seed, _TRUTH_DET, k]).integers(2**31))
             for b in brightness_levels:
                 b = float(b)
                 image = apply_sensor(rad, b, seed=rs)
                 for d in detectors:
                     t0 = time.perf_counter()
-                    kwargs = {}
-                    if d == "trinary":
-                        kwargs["sun_azimuth_image_rad"] = rad.sun_azimuth_image_rad
+                    # A truth reader knows each detection's origin: exact identities (origin
+                    # None for image detectors: identities by the detector-metric rule).
+                    found, origin = run_detector(
+                        dets[d], image, sun_azimuth_image_rad=rad.sun_azimuth_image_rad,
+                        truth_ellipses=frame_truth.truth_ellipses, image_shape=shape,
+                        seed=truth_seed,
+                    )
                     est = navs[d, b].step(
                         image,
                         accel,
                         config.dt_s if k > 0 else 0.0,
                         pose.R,
-                        detections=truth_dets if d == "truth" else None,
-                        detect_kwargs=kwargs,
+                        detections=found,
                     )
                     recs[d, b].elapsed += time.perf_counter() - t0
-                    ids = detection_truth_ids(
-                        est.detections, frame_truth, shape, origin=origin if d == "truth" else None
-                    )
+                    ids = detection_truth_ids(est.detections, frame_truth, shape, origin=origin)
                     recs[d, b].record(k, est, ids, rad.truth, frame_truth)
         return [recs[p].result() for p in pairs]
 

@@ -1,0 +1,136 @@
+"""The one detector registry: names, factories, and one way to run any detector on a frame.
+
+* ``"lunanet"``: :class:`lunanet.detect.lunanet.LunaNetDetector`, the U-Net (reads the image;
+  ignores the sun);
+* ``"trinary"``: :class:`lunanet.detect.trinary.TrinaryEdgeDetector`, the baseline (reads the
+  image and the sun azimuth in it);
+* ``"truth"``: :class:`lunanet.detect.truth.TruthDetector`, the frame's true rims with a noise
+  model (reads the truth, no image).
+
+Every detector follows :class:`lunanet.detect.base.Detector`: a ``name``, ``uses_sun`` (whether
+the sun azimuth in the image changes its result) and ``detect(image, *,
+sun_azimuth_image_rad=None)``. A *truth reader* (``reads_truth = True``) instead makes its
+detections from the frame's true rim ellipses (``detect_truth``). :func:`run_detector` runs
+either kind the same way, so callers never test a detector's name or probe its signature.
+
+To add a detector: write a class with ``name``, ``uses_sun`` and ``detect`` (see
+``docs/ARCHITECTURE.md``), and add one line to :data:`_FACTORIES` below. The class is imported
+on first use only (torch is imported only when ``"lunanet"`` is built).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from lunanet.errors import ConfigError
+
+if TYPE_CHECKING:  # pragma: no cover - annotations only: importing the registry stays light
+    from lunanet.camera import Ellipse
+
+__all__ = ["DETECTOR_NAMES", "get_detector", "reads_truth", "run_detector", "uses_sun"]
+
+# name -> (module, class): the factory of each detector, imported when first built.
+_FACTORIES: dict[str, tuple[str, str]] = {
+    "lunanet": ("lunanet.detect.lunanet", "LunaNetDetector"),
+    "trinary": ("lunanet.detect.trinary", "TrinaryEdgeDetector"),
+    "truth": ("lunanet.detect.truth", "TruthDetector"),
+}
+
+DETECTOR_NAMES: tuple[str, ...] = tuple(_FACTORIES)
+"""Names accepted by :func:`get_detector` (and by ``--detector`` / scenario ``detectors``)."""
+
+
+def get_detector(name: str, **kwargs: Any) -> Any:
+    """A detector by name, built with ``kwargs``.
+
+    Parameters
+    ----------
+    name : {"lunanet", "trinary", "truth"}
+        Case and surrounding spaces are ignored.
+    **kwargs
+        Options of the detector's class: ``"lunanet"``: :class:`LunaNetDetector` (e.g.
+        ``weights=``, ``threshold=``, ``threads=``); ``"trinary"``: ``TrinaryEdgeDetector``
+        (e.g. ``params="wac"``); ``"truth"``: ``TruthDetector`` (``noise_px=``,
+        ``false_fraction=``, ``drop_fraction=``, ``seed=``, ...).
+
+    Raises
+    ------
+    ConfigError
+        For any other name (the message lists the accepted ones).
+    """
+    key = str(name).strip().lower()
+    if key not in _FACTORIES:
+        raise ConfigError(f"unknown detector {name!r}; accepted: {', '.join(DETECTOR_NAMES)}")
+    module, cls = _FACTORIES[key]
+    return getattr(importlib.import_module(module), cls)(**kwargs)
+
+
+def uses_sun(detector: Any) -> bool:
+    """Whether a detector's result depends on the sun azimuth it is given (``uses_sun``;
+    False for objects that do not say, which are then never given it)."""
+    return bool(getattr(detector, "uses_sun", False))
+
+
+def reads_truth(detector: Any) -> bool:
+    """Whether a detector makes its detections from the frame's true rims (``reads_truth``)."""
+    return bool(getattr(detector, "reads_truth", False))
+
+
+def run_detector(
+    detector: Any,
+    image: np.ndarray | None,
+    *,
+    sun_azimuth_image_rad: float | None = None,
+    truth_ellipses: Any = None,
+    image_shape: tuple[int, int] | None = None,
+    seed: int = 0,
+) -> tuple[list[Ellipse], np.ndarray | None]:
+    """One frame's detections, whatever the detector.
+
+    Parameters
+    ----------
+    detector : Detector
+        From :func:`get_detector`, or any object with ``detect(image)``.
+    image : numpy.ndarray or None
+        The frame (2-D uint8, uint16 or float in [0, 1]); may be None for a truth reader.
+    sun_azimuth_image_rad : float, optional
+        Direction towards the sun in the image, rad from +x towards +y (a navigation system
+        knows it). Passed to detectors that use it (:func:`uses_sun`); None: they estimate it.
+    truth_ellipses : array_like, shape (M, 5), optional
+        The frame's true rims, px: what a truth reader detects from (required for one).
+    image_shape : (int, int), optional
+        ``(height, width)`` of the frame for a truth reader (default: ``image.shape``).
+    seed : int
+        The frame's seed for a truth reader's noise.
+
+    Returns
+    -------
+    detections : list of Ellipse
+    origin : numpy.ndarray of int or None
+        For a truth reader, the true rim row of each detection (-1: injected); else None.
+
+    Raises
+    ------
+    ConfigError
+        A truth reader without ``truth_ellipses`` or a frame size.
+    """
+    if reads_truth(detector):
+        if truth_ellipses is None:
+            raise ConfigError(f"detector {getattr(detector, 'name', detector)!r} reads the "
+                              "frame's true rims: give truth_ellipses")
+        if image_shape is None:
+            if image is None:
+                raise ConfigError("a truth reader needs the frame size: give image_shape or "
+                                  "the image")
+            image_shape = tuple(np.shape(image)[:2])
+        h, w = int(image_shape[0]), int(image_shape[1])
+        return detector.detect_truth(truth_ellipses, seed=seed, width=w, height=h)
+    if image is None:
+        raise ConfigError(f"detector {getattr(detector, 'name', detector)!r} needs an image")
+    if sun_azimuth_image_rad is not None and uses_sun(detector):
+        return list(detector.detect(image, sun_azimuth_image_rad=float(sun_azimuth_image_rad))), \
+            None
+    return list(detector.detect(image)), None

@@ -1,0 +1,185 @@
+"""Catalog landmark error model: the horizontal uncertainty of each catalog crater.
+
+A navigator that places a catalog crater as a landmark must say how far the crater it will
+*see* may lie from where the catalog puts it. That error is the catalog's own position error
+plus the difference between the catalog's rim circle and the rim a detector finds in the
+image (the shading edge of an irregular real rim), and it grows with the crater: measured on
+real-terrain frames (``benchmarks/bench_noise_model.py``), the offsets of a detector's
+ellipse centres from the catalog rims at their DEM heights are a few percent of the radius.
+The model is, per catalog source (:data:`lunanet.catalog.SOURCES`),
+
+    sigma_h(R) = sqrt(s0^2 + (k R)^2)        (m, per horizontal axis)
+
+with ``R`` the catalog rim radius (m). A constant sigma (the synthetic world's 100 m) is
+``s0 = sigma, k = 0`` for every source (:meth:`CatalogErrorModel.constant`).
+
+:class:`lunanet.nav.navigator.Navigator` evaluates it once per catalog and uses it for the
+filter's prior of every new crater (:func:`lunanet.nav.ekf.feature_prior_covariance`, the
+vertical sigma unchanged) and for the matcher's predicted-centre covariance
+(``match_craters(..., catalog_sigma_m=...)``); :mod:`lunanet.sim.trial` gives the bound the same
+priors.
+
+:data:`MEASURED_REAL_CATALOG_ERROR` holds the figures measured for the shipped detectors in the
+real world; the scenario config (``[filter.catalog_error]``, :mod:`lunanet.sim.scenario`)
+selects or overrides them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from lunanet.catalog import SOURCES
+from lunanet.errors import ConfigError, GeometryError
+
+__all__ = [
+    "MEASURED_REAL_CATALOG_ERROR",
+    "CatalogErrorModel",
+    "SourceError",
+]
+
+
+@dataclass(frozen=True)
+class SourceError:
+    """Horizontal error of one catalog source: ``sqrt(s0_m^2 + (k_radius R)^2)`` (m).
+
+    Parameters
+    ----------
+    s0_m : float
+        Size-independent part, m (>= 0).
+    k_radius : float
+        Part proportional to the rim radius ``R``, dimensionless (in [0, 1)).
+    """
+
+    s0_m: float
+    k_radius: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("s0_m", "k_radius"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise ConfigError(f"SourceError.{name} must be a number; got {v!r}")
+            if not math.isfinite(float(v)) or float(v) < 0:
+                raise ConfigError(f"SourceError.{name} must be finite and >= 0; got {v!r}")
+            object.__setattr__(self, name, float(v))
+        if self.k_radius >= 1.0:
+            raise ConfigError(f"SourceError.k_radius must be < 1 (a fraction of the radius); "
+                              f"got {self.k_radius}")
+        if self.s0_m == 0 and self.k_radius == 0:
+            raise ConfigError("SourceError needs s0_m > 0 or k_radius > 0 (a zero sigma makes "
+                              "the landmark prior singular)")
+
+    def sigma_m(self, radius_m: Any) -> np.ndarray:
+        """``sqrt(s0^2 + (k R)^2)`` (m) for rim radii ``radius_m`` (m, any shape)."""
+        return np.hypot(self.s0_m, self.k_radius * np.asarray(radius_m, dtype=float))
+
+
+@dataclass(frozen=True)
+class CatalogErrorModel:
+    """Horizontal 1-sigma position error of catalog craters, per source.
+
+    Parameters
+    ----------
+    head2010, povilaitis2018 : SourceError
+        The figures of the Head et al. (2010) and Povilaitis et al. (2018) craters.
+    """
+
+    head2010: SourceError
+    povilaitis2018: SourceError
+
+    def __post_init__(self) -> None:
+        for name in SOURCES:
+            if not isinstance(getattr(self, name), SourceError):
+                raise ConfigError(f"CatalogErrorModel.{name} must be a SourceError; got "
+                                  f"{getattr(self, name)!r}")
+
+    @classmethod
+    def constant(cls, sigma_m: float) -> CatalogErrorModel:
+        """The same ``sigma_m`` (m) for every crater of every source."""
+        s = SourceError(float(sigma_m), 0.0)
+        return cls(s, s)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> CatalogErrorModel:
+        """From ``{"head2010": {"s0_m": .., "k_radius": ..}, "povilaitis2018": {...}}``."""
+        if not isinstance(values, dict) or set(values) != set(SOURCES):
+            raise ConfigError(f"a catalog error model needs exactly the sources {SOURCES}; got "
+                              f"{sorted(values) if isinstance(values, dict) else values!r}")
+        try:
+            return cls(**{s: SourceError(**dict(values[s])) for s in SOURCES})
+        except TypeError as exc:
+            raise ConfigError(f"bad catalog error model {values!r}: {exc}; each source takes "
+                              "s0_m and k_radius") from None
+
+    def to_dict(self) -> dict[str, dict[str, float]]:
+        return {s: {"s0_m": getattr(self, s).s0_m, "k_radius": getattr(self, s).k_radius}
+                for s in SOURCES}
+
+    @property
+    def is_constant(self) -> bool:
+        """Whether every crater gets the same sigma (no radius term, equal sources)."""
+        return self.head2010 == self.povilaitis2018 and self.head2010.k_radius == 0.0
+
+    def horizontal_sigma_m(self, source: Any, radius_m: Any) -> np.ndarray:
+        """Horizontal 1-sigma (m) of craters of ``source`` (indices into
+        :data:`lunanet.catalog.SOURCES`) with rim radii ``radius_m`` (m); same shapes.
+
+        Raises
+        ------
+        GeometryError
+            Shapes differ, a source index is unknown, or a radius is negative or not finite.
+        """
+        src = np.asarray(source)
+        r = np.asarray(radius_m, dtype=float)
+        if src.shape != r.shape:
+            raise GeometryError(f"source and radius_m must have the same shape; got "
+                                f"{src.shape} and {r.shape}")
+        if r.size and (not np.all(np.isfinite(r)) or np.any(r < 0)):
+            raise GeometryError("crater radii must be finite and >= 0 m")
+        out = np.empty(r.shape)
+        known = np.zeros(r.shape, dtype=bool)
+        for k, name in enumerate(SOURCES):
+            sel = src == k
+            out[sel] = getattr(self, name).sigma_m(r[sel])
+            known |= sel
+        if not np.all(known):
+            bad = sorted({int(v) for v in np.unique(src[~known])})
+            raise GeometryError(f"unknown catalog source index {bad}; accepted: 0.."
+                                f"{len(SOURCES) - 1} ({', '.join(SOURCES)})")
+        return out
+
+    def catalog_sigma_m(self, catalog: Any) -> np.ndarray:
+        """Horizontal 1-sigma (m) of every crater of a :class:`lunanet.catalog.CraterCatalog`,
+        in its row order, shape ``(len(catalog),)``."""
+        return self.horizontal_sigma_m(catalog.source, catalog.radii_m)
+
+
+MEASURED_REAL_CATALOG_ERROR: dict[str, CatalogErrorModel] = {
+    "lunanet": CatalogErrorModel(SourceError(1000.0, 0.058), SourceError(140.0, 0.067)),
+    "trinary": CatalogErrorModel(SourceError(0.0, 0.096), SourceError(180.0, 0.071)),
+}
+"""Landmark error of the shipped detectors in the real world (GLD100 terrain), by detector
+name: catalog error plus the detector's view of the real rim, per source ``(s0_m, k_radius)``.
+
+Fitted by ``python -m benchmarks.bench_noise_model`` (``benchmarks/results/noise_model_real.json``:
+400 training-region frames, 80-120 km, brightness 1.0, shipped LunaNet weights and the
+default trinary parameters; maximum likelihood with 99.9 % clipping, 2-5 % of the craters
+clipped; 1-sigma fit errors in brackets):
+
+========  ==============================  ===============================
+detector  head2010 (77 / 127 craters)     povilaitis2018 (785 / 823)
+========  ==============================  ===============================
+lunanet   996 (160) m, k 0.058 (0.014)    138 (21) m, k 0.067 (0.003)
+trinary   0 m, k 0.096 (0.005)            183 (18) m, k 0.071 (0.003)
+========  ==============================  ===============================
+
+About 10 % of R for Head craters (R 10-40 km: 1.2-2.3 km) and 7 % of R for Povilaitis craters
+(R 2.5-10 km: 0.25-0.5 km). The offsets are heavier-tailed than a Gaussian (4-5 % of the
+craters beyond the model's 99.9 % radius), which the filter's NIS gate meets. The detectors'
+per-frame centre noise about a crater's own mean is small by comparison (0.19 px per axis,
+robust; 0.6-3 px for craters above 20 px radius). Rerun the benchmark (``--weights`` for other
+LunaNet weights) when a detector changes.
+"""

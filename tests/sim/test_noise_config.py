@@ -1,0 +1,118 @@
+"""The navigator's noise figures in the scenario config: one source each, TOML-overridable."""
+
+import numpy as np
+import pytest
+
+from lunanet.errors import ConfigError
+from lunanet.nav.noise import MEASURED_REAL_CATALOG_ERROR, CatalogErrorModel, SourceError
+from lunanet.sim.persistence import trials_equal
+from lunanet.sim.scenario import ScenarioConfig, load_config
+from lunanet.sim.trial import TrajectorySetup, run_trial
+
+TABLE = "[filter.catalog_error]\nhead2010 = { s0_m = 1400.0, k_radius = 0.03 }\n" \
+        "povilaitis2018 = { s0_m = 150.0, k_radius = 0.07 }\n"
+
+
+def test_defaults_pick_the_measured_model_only_in_the_real_world():
+    f = ScenarioConfig().filter
+    assert f.catalog_error is None
+    assert f.catalog_error_model("lunanet", "real") is MEASURED_REAL_CATALOG_ERROR["lunanet"]
+    assert f.catalog_error_model("trinary", "real") is MEASURED_REAL_CATALOG_ERROR["trinary"]
+    # The truth detector reads the catalog rims themselves, and the synthetic world's error is
+    # the constant it was drawn with: both keep the constant feature_sigma_m.
+    assert f.catalog_error_model("truth", "real") is None
+    assert f.catalog_error_model("lunanet", "synthetic") is None
+
+
+def test_toml_table_is_the_default_entry_and_detector_entries_win(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text(TABLE)
+    cfg = load_config(p)
+    want = CatalogErrorModel(SourceError(1400.0, 0.03), SourceError(150.0, 0.07))
+    for det in ("lunanet", "trinary", "truth"):
+        for world in ("real", "synthetic"):
+            assert cfg.filter.catalog_error_model(det, world) == want
+    p.write_text("[filter.catalog_error.trinary]\nhead2010 = { s0_m = 10.0 }\n"
+                 "povilaitis2018 = { s0_m = 20.0 }\n"
+                 "[filter.catalog_error.default]\nhead2010 = { s0_m = 30.0 }\n"
+                 "povilaitis2018 = { s0_m = 40.0 }\n")
+    cfg = load_config(p)
+    assert cfg.filter.catalog_error_model("trinary", "real").head2010.s0_m == 10.0
+    assert cfg.filter.catalog_error_model("lunanet", "real").povilaitis2018.s0_m == 40.0
+    # Round trip through TOML.
+    q = tmp_path / "t.toml"
+    cfg.save(q)
+    assert load_config(q) == cfg
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("[filter.catalog_error.hubble]\nhead2010 = { s0_m = 1.0 }\n"
+         "povilaitis2018 = { s0_m = 1.0 }\n", "unknown catalog_error key"),
+        ("[filter.catalog_error]\nhead2010 = { s0_m = 1.0 }\n", "povilaitis2018"),
+        ("[filter.catalog_error]\nhead2010 = { s0_m = 0.0 }\npovilaitis2018 = { s0_m = 1.0 }\n",
+         "s0_m or k_radius"),
+        ("[filter.catalog_error]\nhead2010 = { s0_m = 1.0, k_radius = 2.0 }\n"
+         "povilaitis2018 = { s0_m = 1.0 }\n", "k_radius"),
+        ("[filter.catalog_error]\nhead2010 = { s0_m = 1.0, k = 0.1 }\n"
+         "povilaitis2018 = { s0_m = 1.0 }\n", "k"),
+    ],
+)
+def test_bad_catalog_error_tables(tmp_path, text, words):
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=words):
+        load_config(p)
+
+
+def test_digest_of_a_config_without_a_model_is_unchanged():
+    import hashlib
+    import json
+
+    cfg = load_config(world="synthetic")
+    data = cfg.model_dump(mode="json", exclude_none=True)
+    assert "catalog_error" not in data["filter"]
+    del data["world"]["kind"]
+    assert cfg.digest() == hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
+
+
+def test_navigator_config_takes_every_noise_figure_from_the_filter_table(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text('frames = 3\ndetectors = ["truth"]\nbrightness = [1.0]\nworld = "synthetic"\n'
+                 "[filter]\npixel_sigma_px = 0.7\nfeature_sigma_m = 80.0\n")
+    setup = TrajectorySetup(load_config(p), 2)
+    nc = setup.navigator_config("truth")
+    assert nc.ekf.pixel_sigma_px == nc.match.detection_sigma_px == 0.7
+    assert (nc.ekf.feature_sigma_horizontal_m == nc.ekf.feature_sigma_vertical_m
+            == nc.match.catalog_sigma_m == 80.0)
+    assert nc.catalog_error is None
+    p.write_text(p.read_text() + TABLE.replace("[filter.catalog_error]",
+                                               "[filter.catalog_error.truth]"))
+    nc = TrajectorySetup(load_config(p), 2).navigator_config("truth")
+    assert nc.catalog_error.head2010 == SourceError(1400.0, 0.03)
+
+
+def test_constant_model_flies_bit_for_bit_like_the_default_and_bigger_priors_loosen_the_bound(
+        tmp_path):
+    base = 'frames = 6\ndetectors = ["truth"]\nbrightness = [1.0]\nworld = "synthetic"\n'
+    p = tmp_path / "s.toml"
+    p.write_text(base)
+    plain = run_trial(load_config(p), "truth", 1.0, 2)
+    p.write_text(base + "[filter.catalog_error]\nhead2010 = { s0_m = 100.0 }\n"
+                 "povilaitis2018 = { s0_m = 100.0 }\n")
+    const = run_trial(load_config(p), "truth", 1.0, 2)
+    assert trials_equal(plain, const)
+    p.write_text(base + TABLE)
+    loose = run_trial(load_config(p), "truth", 1.0, 2)
+    assert loose.craters_matched.sum() > 0
+    # The bound's crater priors are the filter's: wider priors, a looser bound.
+    assert np.all(loose.bound_position_rms_m[1:] >= plain.bound_position_rms_m[1:] - 1e-9)
+    assert loose.bound_position_rms_m[-1] > plain.bound_position_rms_m[-1]
+
+
+def test_scenario_source_names_are_the_catalogs():
+    from lunanet.catalog import SOURCES
+    from lunanet.sim import scenario
+
+    assert scenario._SOURCES == SOURCES

@@ -1,0 +1,82 @@
+"""Helpers of benchmarks/bench_noise_model.py that need no data: fit, association, geometry."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the benchmarks package
+
+from benchmarks import bench_noise_model as bn  # noqa: E402
+
+from lunanet.camera import Camera, project_points  # noqa: E402
+from lunanet.render import pose_over  # noqa: E402
+
+
+def test_fit_recovers_a_known_radius_model():
+    rng = np.random.default_rng(0)
+    r = rng.uniform(2.5e3, 10e3, 1500)
+    noise = np.full(len(r), 60.0**2)
+    sig = np.sqrt(150.0**2 + (0.07 * r) ** 2 + noise)
+    e = rng.normal(0.0, 1.0, (len(r), 2)) * sig[:, None]
+    fit = bn._fit_static(e, r, noise)
+    assert fit["s0_m"] == pytest.approx(150.0, rel=0.25)
+    assert fit["k_radius"] == pytest.approx(0.07, rel=0.06)
+    assert fit["clipped_fraction"] < 0.01
+    # Gross outliers are clipped, not absorbed into the sigma.
+    e[:30] *= 30.0
+    fit2 = bn._fit_static(e, r, noise)
+    assert fit2["clipped"] >= 30
+    assert fit2["k_radius"] == pytest.approx(0.07, rel=0.1)
+
+
+def test_association_is_one_to_one_and_loose():
+    truth = np.array([[100.0, 100.0, 20.0, 20.0, 0.0], [103.0, 100.0, 5.0, 5.0, 0.0],
+                      [200.0, 50.0, 8.0, 8.0, 0.0]])
+    det = np.array([[106.0, 101.0, 21.0, 19.0, 0.0],  # 6 px off a 20 px rim: kept (< 0.5 r)
+                    [104.0, 100.0, 5.2, 5.0, 0.0],  # the small one
+                    [200.0, 62.0, 8.0, 8.0, 0.0]])  # 12 px off an 8 px rim: not kept
+    di, ti = bn._associate(det, truth)
+    assert dict(zip(di.tolist(), ti.tolist(), strict=True)) == {0: 0, 1: 1}
+    assert bn._associate(det[:0], truth)[0].size == 0
+
+
+def test_ground_points_invert_the_projection():
+    cam = Camera()
+    pose = pose_over(5.0, -20.0, 100.0, heading_deg=30.0)
+    from lunanet import moon
+
+    c = moon.unit_vector_from_latlon(np.radians(5.3), np.radians(-19.8)) * (moon.RADIUS_M - 2e3)
+    east, north, up = moon.enu_frame(np.radians(5.3), np.radians(-19.8))
+    p = c + 700.0 * east - 300.0 * north  # on the tangent plane at c
+    xy, _ = project_points(cam, pose, np.stack([c, p]))
+    g = bn._ground_points(cam, pose, xy, np.stack([c, c]))
+    np.testing.assert_allclose(g[0], c, atol=1e-3)
+    d = g[1] - g[0]
+    assert d @ east == pytest.approx(700.0, abs=1e-3)
+    assert d @ north == pytest.approx(-300.0, abs=1e-3)
+
+
+def test_analysis_splits_static_offsets_from_per_frame_noise():
+    rng = np.random.default_rng(1)
+    obs = []
+    for c in range(300):
+        r = float(rng.uniform(2.5e3, 10e3))
+        static = rng.normal(0, 0.07 * r, 2)
+        for j in range(3):
+            gsd = 550.0
+            off = static + rng.normal(0, 1.0 * gsd, 2)  # 1 px per frame
+            obs.append({"track": c, "frame": j, "catalog_id": c, "source": 1, "radius_m": r,
+                        "gsd_m": gsd, "offset_px": list(off / gsd), "offset_en_m": list(off),
+                        "sun_en": [1.0, 0.0], "radius_px": r / gsd, "radius_ratio": 0.0})
+    a = bn._analyse(obs)
+    assert a["pixel_noise"]["sigma_px_per_axis_rms"] == pytest.approx(1.0, rel=0.1)
+    assert a["pixel_noise"]["sigma_px_robust"] == pytest.approx(1.0, rel=0.15)
+    fit = a["povilaitis2018"]["fit"]
+    assert fit["k_radius"] == pytest.approx(0.07, rel=0.15)
+    # The 1 px left in a 3-frame mean is 318 m; the fit takes it out instead of calling it s0.
+    assert fit["s0_m"] < 150.0
+    assert "head2010" not in a
