@@ -1,7 +1,7 @@
 """Benchmark: catalog visibility query for the full merged catalog (24,520 craters).
 
-Run: ``python -m benchmarks.bench_catalog [--poses 50] [--repeats 1000]``. Writes
-``benchmarks/results_catalog.json``. The stage itself is
+Run: ``python -m benchmarks.bench_catalog [--poses 50] [--repeats 1000] [--out PATH]``.
+Writes ``benchmarks/results/bench_catalog.json``. The stage itself is
 :func:`lunanet.bench.catalog_query` (the same figure as ``catalog_query_ms`` of
 ``python -m benchmarks``), timed by the suite's :func:`lunanet.bench.time_stage` on one
 thread.
@@ -15,6 +15,9 @@ import os
 from pathlib import Path
 
 from lunanet.bench import catalog_query, pinned_threads
+from lunanet.files import atomic_write_text
+
+DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_catalog.json"
 
 
 def run(n_poses: int = 50, repeats: int = 1000, seed: int = 0) -> dict:
@@ -30,15 +33,15 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--poses", type=int, default=50)
     ap.add_argument("--repeats", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     a = ap.parse_args(argv)
     res = run(a.poses, a.repeats, a.seed)
-    out = Path(__file__).with_name("results_catalog.json")
-    out.write_text(json.dumps(res, indent=2) + "\n")
+    atomic_write_text(a.out, json.dumps(res, indent=2) + "\n")
     print(f"{'stage':<28}{'median ms':>10}{'p10':>8}{'p90':>8}{'cpu ms':>8}")
     print(f"{'catalog visibility query':<28}{res['median_ms']:>10.3f}{res['p10_ms']:>8.3f}"
           f"{res['p90_ms']:>8.3f}{res['cpu_median_ms']:>8.3f}")
     print(f"catalog {res['catalog_size']} craters, {res['visible_per_query_mean']:.1f} visible "
-          f"per frame on average; load average {res['load_average'][0]:.2f}; written {out}")
+          f"per frame on average; load average {res['load_average'][0]:.2f}; written {a.out}")
     return res
 
 

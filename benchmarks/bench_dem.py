@@ -9,8 +9,10 @@ sees about 140 km) at random places inside the DEM:
 * ``warm_ms``: the same patch again (the renderer calls it several times per frame);
 * ``step_ms``: the patch moved 0.13 deg, one 2.5 s frame step at 1.6 km/s.
 
-    .venv/bin/python benchmarks/bench_dem.py --dem-dir ../shared/data/real/gld100_dem \\
-        --json benchmarks/results/bench_dem.json
+Each figure is :func:`lunanet.bench.summarize` of the per-call wall times (ms). Writes
+``benchmarks/results/bench_dem.json`` (or ``--json``).
+
+    python -m benchmarks.bench_dem --dem-dir ../shared/data/real/gld100_dem
 """
 
 from __future__ import annotations
@@ -20,21 +22,20 @@ import json
 import os
 import platform
 import time
+from pathlib import Path
 
 import numpy as np
 
+from lunanet.bench import summarize
+from lunanet.files import atomic_write_text
 from lunanet.render.dem import load_dem
+
+DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_dem.json"
 
 
 def _patch(lat0: float, lon0: float, n: int = 300, half_deg: float = 1.2):
     return np.meshgrid(lat0 + np.linspace(-half_deg, half_deg, n),
                        lon0 + np.linspace(-half_deg, half_deg, n), indexing="ij")
-
-
-def _pct(ts: list[float]) -> dict[str, float]:
-    a = 1e3 * np.asarray(ts)
-    return {"median": round(float(np.median(a)), 3), "p10": round(float(np.percentile(a, 10)), 3),
-            "p90": round(float(np.percentile(a, 90)), 3), "min": round(float(a.min()), 3)}
 
 
 def run(dem_dir: str | None, places: int, repeats: int, seed: int) -> dict:
@@ -69,22 +70,22 @@ def run(dem_dir: str | None, places: int, repeats: int, seed: int) -> dict:
         "points_per_call": 300 * 300,
         "places": places,
         "load_ms": round(1e3 * load_s, 1),
-        "cold_ms": _pct(cold),
-        "warm_ms": _pct(warm),
-        "step_ms": _pct(step),
+        "cold_ms": summarize(1e3 * np.asarray(cold)),
+        "warm_ms": summarize(1e3 * np.asarray(warm)),
+        "step_ms": summarize(1e3 * np.asarray(step)),
         "machine": {"python": platform.python_version(), "numpy": np.__version__,
                     "cpus": os.cpu_count(), "loadavg_1min": os.getloadavg()[0]},
     }
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--dem-dir", default=None, help="DEM folder (default: load_dem's search)")
     ap.add_argument("--places", type=int, default=10)
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--json", default=None)
-    args = ap.parse_args()
+    ap.add_argument("--json", type=Path, default=DEFAULT_OUT)
+    args = ap.parse_args(argv)
     res = run(args.dem_dir, args.places, args.repeats, args.seed)
     print(f"DEM: {res['dem']['source']} {res['dem']['dir']} ({len(res['dem']['files'])} files)")
     print(f"load_dem: {res['load_ms']} ms; 300 x 300 points per call; "
@@ -92,10 +93,11 @@ def main() -> None:
     print(f"{'call':<8}{'median ms':>11}{'p10-p90 ms':>16}{'min ms':>9}")
     for key in ("cold_ms", "warm_ms", "step_ms"):
         r = res[key]
-        print(f"{key[:-3]:<8}{r['median']:>11.2f}{r['p10']:>8.2f}-{r['p90']:<7.2f}{r['min']:>9.2f}")
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(res, fh, indent=2)
+        print(f"{key[:-3]:<8}{r['median_ms']:>11.2f}{r['p10_ms']:>8.2f}-{r['p90_ms']:<7.2f}"
+              f"{r['min_ms']:>9.2f}")
+    atomic_write_text(args.json, json.dumps(res, indent=2) + "\n")
+    print(f"written {args.json}")
+    return res
 
 
 if __name__ == "__main__":

@@ -1,18 +1,19 @@
 """Speed of the LunaNet detector on 256x256 rendered frames (a benchmark, not a test).
 
 Renders ``--frames`` held-out frames at brightness 1.0 (seed ``--seed``; the frames of
-``lunanet evaluate-detector``), loads the shipped weights (or ``--weights``), makes one warm-up
-call, then calls ``LunaNetDetector().detect`` ``--repeat`` times on each frame and reports the
-median, 90th percentile and mean wall time per call (``time.perf_counter``; the call includes
-input validation, the U-Net and the post-processing), the median CPU time of the process per
-call (``time.process_time``, less affected by other jobs on a shared machine; with two torch
-threads it can exceed the wall time), and the split between network and post-processing.
-Target (issue 4): median <= 50 ms per 256x256 frame on the 2 cores here. It also reports,
-on the same frames, recall against crater radius in pixels (eligible catalog craters, matched as
-in :mod:`lunanet.detect.metrics`; bins ``--radius-bins``). Writes JSON with ``--json``.
+``lunanet evaluate-detector``), loads the shipped weights (or ``--weights``) and times, with
+:func:`lunanet.bench.lunanet_stages` (the suite's ``detect_ms.lunanet_*``), ``--repeat`` calls
+per frame after one warm-up call on ``--threads`` torch threads: the whole ``detect`` (input
+validation, the U-Net and the post-processing), the network alone and the post-processing
+alone; wall time per call (``time.perf_counter``) and process CPU time per call
+(``time.process_time``, less affected by other jobs on a shared machine; with two torch
+threads it can exceed the wall time). Target (issue 4): median <= 50 ms per 256x256 frame on
+the 2 cores here. It also reports, on the same frames, recall against crater radius in pixels
+(:func:`lunanet.detect.metrics.recall_by_radius`: eligible catalog craters, matched as in
+:mod:`lunanet.detect.metrics`; bins ``--radius-bins``). Writes
+``benchmarks/results/bench_detect_lunanet.json`` (or ``--json``).
 
-    .venv/bin/python benchmarks/bench_detect_lunanet.py --frames 20 --repeat 3 \
-        --json benchmarks/results/bench_detect_lunanet.json
+    python -m benchmarks.bench_detect_lunanet --frames 20 --repeat 3
 """
 
 from __future__ import annotations
@@ -20,24 +21,16 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
-import time
+from pathlib import Path
 
-import numpy as np
-import torch
-
+from lunanet.bench import lunanet_stages, machine_info, pinned_threads
 from lunanet.detect.evaluate import generate_frames
-from lunanet.detect.lunanet import LunaNetDetector
-from lunanet.detect.metrics import match_detections
-from lunanet.detect.postprocess import probability_to_ellipses
+from lunanet.detect.metrics import match_detections, recall_by_radius
+from lunanet.files import atomic_write_text
 
+DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_detect_lunanet.json"
 _BINS = "4,6,8,12,16,24,32,64,1000"
-
-
-def _stats(ms: list[float]) -> dict[str, float]:
-    a = np.asarray(ms)
-    return {"median": float(np.median(a)), "p90": float(np.percentile(a, 90)),
-            "mean": float(a.mean()), "min": float(a.min())}
+TARGET_MEDIAN_MS = 50.0
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -50,40 +43,23 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--radius-bins", default=_BINS, help="edges of the radius bins, px")
     ap.add_argument("--alt-km-min", type=float, default=80.0)
     ap.add_argument("--alt-km-max", type=float, default=120.0)
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--json", type=Path, default=DEFAULT_OUT)
     args = ap.parse_args(argv)
-    edges = np.array([float(v) for v in args.radius_bins.split(",")])
+    edges = [float(v) for v in args.radius_bins.split(",")]
+
+    import torch
+
+    from lunanet.detect.lunanet import LunaNetDetector
 
     frames = generate_frames(args.frames, args.seed, 1.0, region="held_out",
                              alt_km_range=(args.alt_km_min, args.alt_km_max))
-    det = LunaNetDetector(args.weights, threads=args.threads)
-    det.detect(frames[0].image)  # warm-up (lazy imports, allocator)
-    wall, cpu, net_ms, post_ms, counts = [], [], [], [], []
-    n_elig = np.zeros(len(edges) - 1, int)
-    n_found = np.zeros(len(edges) - 1, int)
-    for fr in frames:
-        for _ in range(args.repeat):
-            c0, t0 = time.process_time(), time.perf_counter()
-            found = det.detect(fr.image)
-            wall.append((time.perf_counter() - t0) * 1e3)
-            cpu.append((time.process_time() - c0) * 1e3)
-        counts.append(len(found))
-        m = match_detections(found, fr.truth.ellipses, fr.truth.catalog_id, fr.image.shape[:2])
-        r = np.sqrt(fr.truth.ellipses[:, 2] * fr.truth.ellipses[:, 3])
-        hit = np.zeros(len(r), bool)
-        hit[m.truth_index] = True
-        b = np.digitize(r, edges) - 1
-        for k in range(len(edges) - 1):
-            sel = m.eligible & (b == k)
-            n_elig[k] += int(sel.sum())
-            n_found[k] += int((sel & hit).sum())
-        t0 = time.perf_counter()
-        prob = det.probability(fr.image)
-        t1 = time.perf_counter()
-        probability_to_ellipses(prob, det.postprocess)
-        t2 = time.perf_counter()
-        net_ms.append((t1 - t0) * 1e3)
-        post_ms.append((t2 - t1) * 1e3)
+    images = [fr.image for fr in frames]
+    det = LunaNetDetector(args.weights, threads=None)
+    with pinned_threads(args.threads) as threads:
+        stages = lunanet_stages(det, images, warmup=1, repeats=args.repeat * len(images))
+        matches = [match_detections(det.detect(fr.image), fr.truth.ellipses,
+                                    fr.truth.catalog_id, fr.image.shape[:2]) for fr in frames]
+    total = stages["lunanet_total"]
     result = {
         "detector": "lunanet",
         "weights": det.info["path"],
@@ -93,49 +69,39 @@ def main(argv: list[str] | None = None) -> dict:
         "frames": args.frames,
         "repeat": args.repeat,
         "seed": args.seed,
-        "threads": args.threads,
-        "image_size": list(frames[0].image.shape),
-        "detect_ms": _stats(wall),
-        "detect_cpu_ms_median": float(np.median(cpu)),
-        "network_ms": _stats(net_ms),
-        "postprocess_ms": _stats(post_ms),
-        "detections_per_frame_mean": float(np.mean(counts)),
+        "threads": threads,
+        "image_size": list(images[0].shape),
+        "detect_ms": total,
+        "network_ms": stages["lunanet_network"],
+        "postprocess_ms": stages["lunanet_postprocess"],
+        "detections_per_frame_mean": total["detections_per_frame_mean"],
         "alt_km_range": [args.alt_km_min, args.alt_km_max],
-        "recall_by_radius_px": [
-            {"radius_px": [float(edges[k]), float(edges[k + 1])], "eligible": int(n_elig[k]),
-             "found": int(n_found[k]),
-             "recall": float(n_found[k] / n_elig[k]) if n_elig[k] else None}
-            for k in range(len(edges) - 1)
-        ],
-        "target_median_ms": 50.0,
-        "meets_target": bool(np.median(wall) <= 50.0),
+        "recall_by_radius_px": recall_by_radius(matches, edges),
+        "target_median_ms": TARGET_MEDIAN_MS,
+        "meets_target": bool(total["median_ms"] <= TARGET_MEDIAN_MS),
         "torch": torch.__version__,
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
-                    "load_avg_1min": os.getloadavg()[0]},
+        "load_average_1min": os.getloadavg()[0],
+        "machine": machine_info(),
     }
-    if args.json:
-        os.makedirs(os.path.dirname(args.json) or ".", exist_ok=True)
-        with open(args.json, "w") as fh:
-            json.dump(result, fh, indent=2)
-            fh.write("\n")
+    atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
     rows = [
-        ("detect ms (median / p90)", f"{result['detect_ms']['median']:.1f} / "
-                                     f"{result['detect_ms']['p90']:.1f}"),
-        ("detect CPU ms (median)", f"{result['detect_cpu_ms_median']:.1f}"),
-        ("network ms (median)", f"{result['network_ms']['median']:.1f}"),
-        ("post-processing ms (median)", f"{result['postprocess_ms']['median']:.2f}"),
+        ("detect ms (median / p90)", f"{total['median_ms']:.1f} / {total['p90_ms']:.1f}"),
+        ("detect CPU ms (median)", f"{total['cpu_median_ms']:.1f}"),
+        ("network ms (median)", f"{result['network_ms']['median_ms']:.1f}"),
+        ("post-processing ms (median)", f"{result['postprocess_ms']['median_ms']:.2f}"),
         ("detections per frame", f"{result['detections_per_frame_mean']:.1f}"),
-        ("load average (1 min)", f"{result['machine']['load_avg_1min']:.2f}"),
-        ("meets <= 50 ms", str(result["meets_target"])),
+        ("load average (1 min)", f"{result['load_average_1min']:.2f}"),
+        (f"meets <= {TARGET_MEDIAN_MS:g} ms", str(result["meets_target"])),
     ]
     for row in result["recall_by_radius_px"]:
-        lo, hi = row["radius_px"]
+        hi = "inf" if row["r_max_px"] is None else f"{row['r_max_px']:g}"
         rec = "-" if row["recall"] is None else f"{row['recall']:.2f}"
-        rows.append((f"recall, radius {lo:g}-{hi:g} px", f"{rec} ({row['found']}/"
-                     f"{row['eligible']})"))
+        rows.append((f"recall, radius {row['r_min_px']:g}-{hi} px",
+                     f"{rec} ({row['n_found']}/{row['n_eligible']})"))
     w = max(len(k) for k, _ in rows)
     for k, v in rows:
         print(f"{k:<{w}}  {v}")
+    print(f"written {args.json}")
     return result
 
 

@@ -1,14 +1,15 @@
 """Speed of the trinary edge baseline on 256x256 rendered frames (a benchmark, not a test).
 
-Renders ``--frames`` held-out frames at brightness 1.0 (seed ``--seed``), calls
-``TrinaryEdgeDetector().detect`` ``--repeat`` times on each (sun azimuth given, as in
-evaluation; ``--estimate-sun`` to time the estimate too) after one warm-up call, and reports
-the median, 90th percentile and mean wall time per call (``time.perf_counter``) and the median
-CPU time of the process per call (``time.process_time``, which is less affected by other jobs
-on a shared machine). Writes JSON with ``--json``.
+Renders ``--frames`` held-out frames at brightness 1.0 (seed ``--seed``; the frames of
+``lunanet evaluate-detector``) and times ``TrinaryEdgeDetector().detect`` with
+:func:`lunanet.bench.detect_speed` (the suite's ``detect_ms.trinary``), ``--repeat`` calls per
+frame after one warm-up call, on ``--threads`` OpenCV threads: the median, percentiles and
+mean wall time per call (``time.perf_counter``) and the process CPU time per call
+(``time.process_time``, less affected by other jobs on a shared machine). The sun azimuth is
+given, as in evaluation (``--estimate-sun`` to time the estimate too). Writes
+``benchmarks/results/bench_detect_trinary.json`` (or ``--json``).
 
-    .venv/bin/python benchmarks/bench_detect_trinary.py --frames 20 --repeat 3 \
-        --json benchmarks/results/bench_detect_trinary.json
+    python -m benchmarks.bench_detect_trinary --frames 20 --repeat 3
 """
 
 from __future__ import annotations
@@ -16,13 +17,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
-import time
+from pathlib import Path
 
-import numpy as np
-
+from lunanet.bench import detect_speed, machine_info, pinned_threads
 from lunanet.detect.evaluate import generate_frames
 from lunanet.detect.trinary import TrinaryEdgeDetector
+from lunanet.files import atomic_write_text
+
+DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_detect_trinary.json"
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -30,46 +32,35 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=2, help="OpenCV threads")
     ap.add_argument("--estimate-sun", action="store_true")
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--json", type=Path, default=DEFAULT_OUT)
     args = ap.parse_args(argv)
 
     frames = generate_frames(args.frames, args.seed, 1.0, region="held_out")
+    images = [fr.image for fr in frames]
+    sun = None if args.estimate_sun else [fr.sun_azimuth_image_rad for fr in frames]
     det = TrinaryEdgeDetector()
-    wall, cpu, counts = [], [], []
-    for fr in frames:
-        kw = {} if args.estimate_sun else {"sun_azimuth_image_rad": fr.sun_azimuth_image_rad}
-        det.detect(fr.image, **kw)  # warm-up
-        for _ in range(args.repeat):
-            t0, c0 = time.perf_counter(), time.process_time()
-            out = det.detect(fr.image, **kw)
-            wall.append((time.perf_counter() - t0) * 1e3)
-            cpu.append((time.process_time() - c0) * 1e3)
-        counts.append(len(out))
-    wall_a, cpu_a = np.array(wall), np.array(cpu)
+    with pinned_threads(args.threads) as threads:
+        timing = detect_speed(det, images, sun_azimuth_image_rad=sun, warmup=1,
+                              repeats=args.repeat * len(images))
     res = {
         "detector": det.name,
         "frames": args.frames,
         "repeat": args.repeat,
         "seed": args.seed,
-        "image_size": list(frames[0].image.shape),
+        "image_size": list(images[0].shape),
         "sun_given": not args.estimate_sun,
-        "ms_per_frame_median": float(np.median(wall_a)),
-        "ms_per_frame_p90": float(np.percentile(wall_a, 90)),
-        "ms_per_frame_mean": float(np.mean(wall_a)),
-        "cpu_ms_per_frame_median": float(np.median(cpu_a)),
-        "detections_per_frame_mean": float(np.mean(counts)),
+        "threads": threads,
+        **timing,
         "load_average_1min": os.getloadavg()[0],
-        "cpu_count": os.cpu_count(),
-        "python": platform.python_version(),
+        "machine": machine_info(),
     }
     for k, v in res.items():
-        print(f"{k:<28} {v:.4g}" if isinstance(v, float) else f"{k:<28} {v}")
-    if args.json:
-        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-        with open(args.json, "w") as fh:
-            json.dump(res, fh, indent=2)
-            fh.write("\n")
+        if not isinstance(v, dict):
+            print(f"{k:<28} {v:.4g}" if isinstance(v, float) else f"{k:<28} {v}")
+    atomic_write_text(args.json, json.dumps(res, indent=2) + "\n")
+    print(f"written {args.json}")
     return res
 
 

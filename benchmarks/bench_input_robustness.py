@@ -1,7 +1,8 @@
 """Benchmark: the detectors on realistic sensor data (12-bit in 16-bit files, hot/dead pixels).
 
 Run: ``nice -n 10 python -m benchmarks.bench_input_robustness [--frames 20] [--seed 0]
-[--world synthetic] [--detectors trinary,lunanet] [--before] [--out PATH]``.
+[--world synthetic] [--detectors trinary,lunanet] [--before] [--out PATH]``. Writes
+``benchmarks/results/input_robustness.json`` (or ``--out``).
 
 Frames: ``--frames`` rendered frames (brightness 1.0, 80-120 km, sun 15-45 deg, training-region
 places: latitude -40..40, longitude -60..60 E, off the held-out bands). Each frame is given to
@@ -31,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "input_robustness.json"
 VARIANTS = ("clean", "12bit", "16bit", "salt_pepper", "12bit_salt_pepper")
 
 
@@ -55,15 +57,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--world", default="synthetic")
     ap.add_argument("--detectors", default="trinary,lunanet")
     ap.add_argument("--before", action="store_true")
-    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     args = ap.parse_args(argv)
 
     import lunanet.detect.lunanet as ln
     import lunanet.detect.trinary as tri
     from lunanet.camera import Camera
-    from lunanet.detect import get_detector
+    from lunanet.detect import get_detector, uses_sun
     from lunanet.detect.base import image_to_float
     from lunanet.detect.metrics import aggregate_matches, match_detections
+    from lunanet.files import atomic_write_text
     from lunanet.render.frame import pose_over, render_frame
     from lunanet.render.photometry import Sun
     from lunanet.world import make_world
@@ -90,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
             matches, n_det, same, t0 = [], 0, 0, time.perf_counter()
             for i, fr in enumerate(frames):
                 img = _variants(fr.image, args.seed * 1000 + i)[v]
-                kw = {"sun_azimuth_image_rad": fr.sun_azimuth_image_rad} if name == "trinary" \
+                kw = {"sun_azimuth_image_rad": fr.sun_azimuth_image_rad} if uses_sun(det) \
                     else {}
                 found = det.detect(img, **kw)
                 key = [tuple(map(float, (e.x, e.y, e.a, e.b, e.theta))) for e in found]
@@ -108,9 +111,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"R {s.recall:.3f}  F1 {s.f1:.3f}  identical {same}/{len(frames)}",
                   flush=True)
         result["detectors"][name] = rows
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(result, indent=2) + "\n")
+    atomic_write_text(args.out, json.dumps(result, indent=2) + "\n")
+    print(f"written {args.out}")
     return 0
 
 

@@ -1,15 +1,17 @@
 """Benchmark: crater identification quality and speed (issue 6 targets).
 
 Run: ``python -m benchmarks.bench_match`` (options: ``--frames``, ``--detectors``,
-``--errors``, ``--seed``, ``--timing-frames``). Writes ``benchmarks/results_match.json`` and
-prints a table.
+``--errors``, ``--seed``, ``--timing-frames``, ``--calibrate-frames``, ``--out``). Writes
+``benchmarks/results/bench_match.json`` and prints a table.
 
 Accuracy: :func:`lunanet.sim.evaluate_matcher.evaluate_matcher_sweep` on rendered frames of the
-held-out region, every detector and pose error on the same frames. Speed: ``match_craters``
-(catalog query included) timed per call, after a warm-up, on frames with truth detections
-(0.75 px noise, 20 % false), 5 repeats each. Each detector runs with the default noise model
-and with one calibrated on training-region frames (``--calibrate-frames``). The load average
-of the machine is recorded: the project's 2 cores are shared, so timings are upper bounds.
+held-out region, every detector and pose error on the same frames. Each detector runs with the
+default noise model and with one calibrated on training-region frames (``--calibrate-frames``).
+Speed: :func:`lunanet.bench.match_stage` (the suite's ``match_ms``: ``match_craters``, catalog
+query included, on truth detections with 0.75 px noise and 20 % false ones) on
+``--timing-frames`` frames of a default-scenario trajectory, 5 timed calls per frame after a
+warm-up, one thread. The load average of the machine is recorded: the project's 2 cores are
+shared, so timings are upper bounds.
 
 Targets: at 500 m false match rate <= 1 % and correct match rate >= 0.85; at 2 km false match
 rate <= 2 %; median <= 5 ms per frame.
@@ -23,18 +25,12 @@ import os
 import time
 from pathlib import Path
 
-import numpy as np
-
-from lunanet import camera as cm
-from lunanet.catalog import load_catalog
-from lunanet.detect.truth import TruthDetector
+from lunanet.bench import make_scene, match_stage, pinned_threads
 from lunanet.errors import LunaNetError
-from lunanet.match import match_craters
-from lunanet.protocol import sample_frame_specs
+from lunanet.files import atomic_write_text
 from lunanet.sim.evaluate_matcher import evaluate_matcher_sweep
-from lunanet.sim.truth import make_frame, perturb_position
-from lunanet.world import default_world
 
+DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_match.json"
 TARGETS = {
     "500": {"false_match_rate_max": 0.01, "correct_match_rate_min": 0.85},
     "2000": {"false_match_rate_max": 0.02},
@@ -43,40 +39,12 @@ TARGETS = {
 
 
 def _speed(n_frames: int, seed: int, errors: list[float], repeats: int = 5) -> dict:
-    cat = load_catalog()
-    cam = cm.Camera()
-    world = default_world(0)
-    det = TruthDetector(seed=seed)
-    specs = sample_frame_specs(n_frames, seed + 1000)
-    frames = [make_frame(s, cam, source="synthetic", brightness=1.0, world=world) for s in specs]
-    dets = [det.detect_frame(f, seed=i) for i, f in enumerate(frames)]
-    out = {}
-    for err in errors:
-        ests = [
-            cm.Pose(perturb_position(f.pose.position, err, np.random.default_rng([seed, i])),
-                    f.pose.R)
-            for i, f in enumerate(frames)
-        ]
-        for d, e in zip(dets[:5], ests[:5], strict=True):  # warm-up
-            match_craters(d, cat, cam, e, position_sigma_m=err)
-        t = []
-        n_det = []
-        for i, (d, e) in enumerate(zip(dets, ests, strict=True)):
-            for _ in range(repeats):
-                t0 = time.perf_counter()
-                match_craters(d, cat, cam, e, position_sigma_m=err, seed=i)
-                t.append((time.perf_counter() - t0) * 1e3)
-            n_det.append(len(d))
-        t = np.asarray(t)
-        out[str(int(err))] = {
-            "median_ms": float(np.median(t)),
-            "p10_ms": float(np.percentile(t, 10)),
-            "p90_ms": float(np.percentile(t, 90)),
-            "max_ms": float(t.max()),
-            "calls": int(len(t)),
-            "detections_per_frame_mean": float(np.mean(n_det)),
-        }
-    return out
+    """:func:`lunanet.bench.match_stage` at each pose error, ``repeats`` calls per frame."""
+    scene = make_scene(max(int(n_frames), 2), seed=seed)
+    with pinned_threads(1):
+        return {str(int(err)): match_stage(scene, pose_error_m=err, warmup=5,
+                                           repeats=repeats * scene.n_frames, seed=seed)
+                for err in errors}
 
 
 def run(frames: int, detectors: list[str], errors: list[float], seed: int,
@@ -132,7 +100,7 @@ def run(frames: int, detectors: list[str], errors: list[float], seed: int,
     }
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--detectors", default="truth,trinary,lunanet")
@@ -142,12 +110,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--calibrate-frames", type=int, default=60,
                     help="also run each detector with the noise model calibrated on this many "
                          "training-region frames (0: defaults only)")
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     a = ap.parse_args(argv)
     res = run(a.frames, [d.strip() for d in a.detectors.split(",") if d.strip()],
               [float(e) for e in a.errors.split(",")], a.seed, a.timing_frames,
               a.calibrate_frames)
-    out = Path(__file__).with_name("results_match.json")
-    out.write_text(json.dumps(res, indent=2) + "\n")
+    out = atomic_write_text(a.out, json.dumps(res, indent=2) + "\n")
     hdr = f"{'detector':<9}{'cal':>4}{'E m':>6}{'CMR':>8}{'FMR':>8}{'WIR':>8}{'m/frame':>9}" \
           f"{'true':>7}{'acc':>7}{'false':>7}{'ms med':>8}"
     print(hdr)
@@ -161,10 +129,11 @@ def main(argv: list[str] | None = None) -> None:
               f"{r['n_false']:>7}{r['match_ms_median']:>8.2f}")
     for err, s in res["speed"].items():
         print(f"speed E={err} m: median {s['median_ms']:.2f} ms, p10 {s['p10_ms']:.2f}, "
-              f"p90 {s['p90_ms']:.2f}, max {s['max_ms']:.2f} ({s['calls']} calls)")
+              f"p90 {s['p90_ms']:.2f}, max {s['max_ms']:.2f} ({s['n']} calls)")
     met = sum(c["met"] for c in res["targets"])
     print(f"targets met: {met}/{len(res['targets'])}; load average "
           f"{res['load_average_start'][0]:.2f}; written {out}")
+    return res
 
 
 if __name__ == "__main__":

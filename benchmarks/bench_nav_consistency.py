@@ -11,8 +11,9 @@ run-averaged NEES at the final time, its mean over time, and the share of frames
 interval.
 
 Run: ``python -m benchmarks.bench_nav_consistency [--trajectories 20] [--frames 120]
-[--detector lunanet] [--workers 2] [--out DIR]``. Writes ``benchmarks/results_nav.json``. The
-trials are stored in ``--out`` (default ``runs/nav-consistency-<detector>``) and resume.
+[--detector lunanet] [--workers 2] [--out DIR] [--json PATH]``. Writes
+``benchmarks/results/bench_nav_consistency.json`` (or ``--json``). The trials are stored in
+``--out`` (default ``runs/nav-consistency-<detector>``) and resume.
 """
 
 from __future__ import annotations
@@ -25,8 +26,11 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import chi2
 
+from lunanet.files import atomic_write_text
 from lunanet.sim.montecarlo import run_montecarlo
 from lunanet.sim.scenario import load_config
+
+DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_nav_consistency.json"
 
 
 def analyse(trials) -> dict:
@@ -71,7 +75,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--out", type=Path, default=None)
-    ap.add_argument("--json", type=Path, default=Path(__file__).with_name("results_nav.json"))
+    ap.add_argument("--json", type=Path, default=DEFAULT_OUT)
     args = ap.parse_args(argv)
     cfg = load_config(
         trajectories=args.trajectories, frames=args.frames, detectors=(args.detector,),
@@ -83,7 +87,7 @@ def main(argv: list[str] | None = None) -> None:
     res = analyse(run.trials)
     res.update(detector=args.detector, frames=args.frames, seed=args.seed,
                wall_s=time.perf_counter() - t0, run_dir=str(out))
-    args.json.write_text(json.dumps(res, indent=2) + "\n")
+    atomic_write_text(args.json, json.dumps(res, indent=2) + "\n")
     lo, hi = res["nees_interval_95"]
     print(f"{'figure':<40}{'value':>12}")
     for k in ("final_position_error_m_rms", "final_position_bound_m_rms", "error_to_bound_ratio",

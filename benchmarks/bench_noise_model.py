@@ -61,6 +61,7 @@ import numpy as np  # noqa: E402
 from scipy.optimize import linear_sum_assignment, minimize  # noqa: E402
 
 from lunanet import moon  # noqa: E402
+from lunanet.bench import summarize  # noqa: E402
 from lunanet.camera import Camera, nadir_pose  # noqa: E402
 from lunanet.catalog import SOURCES  # noqa: E402
 from lunanet.catalog.catalog import catalog_on_dem  # noqa: E402
@@ -73,7 +74,7 @@ from lunanet.world import make_world  # noqa: E402
 
 _ROOT = Path(__file__).resolve().parents[1]
 _DEFAULT_DEM = _ROOT.parent / "shared" / "data" / "real" / "gld100_dem"
-_DEFAULT_OUT = _ROOT / "benchmarks" / "results" / "noise_model_real.json"
+DEFAULT_OUT = _ROOT / "benchmarks" / "results" / "noise_model_real.json"
 DT_S = 2.5
 GROUND_SPEED_KM_S = 1.7  # upper bound of the ground speed at 80-120 km (for the track margin)
 RADIUS_BINS_KM = (2.5, 5.0, 10.0, 20.0, 40.0, 160.0)
@@ -180,13 +181,9 @@ def _hessian(f, x: np.ndarray) -> np.ndarray:
 
 
 def _q(x) -> dict:
-    a = np.asarray(x, dtype=float)
-    a = a[np.isfinite(a)]
-    if len(a) == 0:
-        return {"n": 0}
-    p = np.percentile(a, [10, 50, 90])
-    return {"n": int(len(a)), "median": float(p[1]), "p10": float(p[0]), "p90": float(p[2]),
-            "mean": float(a.mean())}
+    """:func:`lunanet.bench.summarize` of the finite values, no unit suffix (``{"n": 0}``)."""
+    s = summarize(x, suffix="")
+    return s if s["n"] else {"n": 0}
 
 
 PIXEL_BINS_PX = (0.0, 5.0, 10.0, 20.0, 40.0, math.inf)
@@ -515,7 +512,7 @@ def main(argv: list[str] | None = None) -> int:
                     "the JSON")
     ap.add_argument("--from-json", type=Path, default=None, help="redo the analysis of a "
                     "result written with --observations (no rendering)")
-    ap.add_argument("--out", type=Path, default=_DEFAULT_OUT)
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     args = ap.parse_args(argv)
     args.argv = list(argv)
     args.detectors = [d.strip() for d in args.detectors.split(",") if d.strip()]

@@ -9,7 +9,9 @@ any ``--set`` variant. It also reports, for the default, the recall of catalog c
 how much of their true rim the network covered (rim points within 1 px of a pixel above the
 threshold): what the post-processing loses versus what the network never drew.
 
-    .venv/bin/python benchmarks/bench_postprocess.py --frames 60 --seed 12 \
+Writes ``benchmarks/results/bench_postprocess.json`` (or ``--json``).
+
+    python -m benchmarks.bench_postprocess --frames 60 --seed 12 \
         --json benchmarks/results/bench_postprocess_s12.json
 """
 
@@ -18,17 +20,21 @@ from __future__ import annotations
 import argparse
 import ast
 import json
-import os
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import cv2
 import numpy as np
 
+from lunanet.bench import summarize
 from lunanet.detect.evaluate import generate_frames
 from lunanet.detect.lunanet import LunaNetDetector
 from lunanet.detect.metrics import aggregate_matches, match_detections, recall_by_radius
 from lunanet.detect.postprocess import PostprocessConfig, probability_to_ellipses
+from lunanet.files import atomic_write_text
+
+DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_postprocess.json"
 
 
 def variants(base: PostprocessConfig) -> dict[str, PostprocessConfig]:
@@ -65,7 +71,7 @@ def main(argv: list[str] | None = None) -> dict:
                     help="score one more variant: the default with these PostprocessConfig "
                          "fields changed (repeatable), e.g. --set max_residual_px=1.0 "
                          "--set hole_extra_thresholds='(0.9,)'")
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--json", type=Path, default=DEFAULT_OUT)
     args = ap.parse_args(argv)
     changes = {}
     for item in args.set:
@@ -96,7 +102,8 @@ def main(argv: list[str] | None = None) -> dict:
             matches.append(match_detections(found, f.truth.ellipses, f.truth.catalog_id,
                                             f.image.shape[:2]))
         s = aggregate_matches(matches)
-        entry = {**s.to_dict(), "ms_median": float(np.median(ms)),
+        ms_median = summarize(ms)["median_ms"]
+        entry = {**s.to_dict(), "ms_median": ms_median,
                  "recall_by_radius_px": recall_by_radius(matches)}
         if name == "default":
             cov, hit = [], []
@@ -112,18 +119,15 @@ def main(argv: list[str] | None = None) -> dict:
                 for sel in [(c >= lo) & (c < hi)]
             ]
         res["variants"][name] = entry
-        rows.append((name, s.precision, s.recall, s.f1, s.center_error_px, np.median(ms)))
+        rows.append((name, s.precision, s.recall, s.f1, s.center_error_px, ms_median))
     print(f"{'variant':20s} {'P':>6s} {'R':>6s} {'F1':>6s} {'c_err':>6s} {'ms':>6s}")
     for name, p, r, f1, ce, t in rows:
         print(f"{name:20s} {p:6.3f} {r:6.3f} {f1:6.3f} {ce:6.2f} {t:6.1f}")
     for b in res["variants"]["default"]["recall_by_rim_coverage"]:
         print(f"rim covered {b['coverage_min']:.1f}-{min(b['coverage_max'], 1):.1f}: "
               f"{b['n_eligible']} craters, recall {b['recall']}")
-    if args.json:
-        tmp = f"{args.json}.tmp"
-        with open(tmp, "w") as fh:
-            json.dump(res, fh, indent=2)
-        os.replace(tmp, args.json)
+    atomic_write_text(args.json, json.dumps(res, indent=2))
+    print(f"written {args.json}")
     return res
 
 

@@ -2,7 +2,8 @@
 
 Run: ``python -m benchmarks.bench_real_geometry [--craters 240] [--tracks 3] [--frames 40]
 [--dem-dir PATH]``. Needs the GLD100 DEM (default ``../shared/data/real/gld100_dem``) and the
-catalogs. Writes ``benchmarks/results_real_geometry.json`` and prints a table.
+catalogs. Writes ``benchmarks/results/bench_real_geometry.json`` (or ``--out``) and prints a
+table.
 
 Geometry
     For each sampled Head et al. (2010) crater of 20-120 km (``|lat| <= 35``, longitudes -160
@@ -27,9 +28,9 @@ Catalog against terrain
 Speed
     ms per 256 x 256 real-terrain frame on one thread, along random ground tracks at 80-120 km
     (one frame per 4 km, i.e. 2.5 s at orbital speed; sun 15-45 deg, random azimuth), on the
-    same longitudes. Each track is rendered twice: the first pass reads the DEM tiles, the
-    second is the steady state (DEM reads cached). The synthetic world is timed on the same
-    poses in the same run for reference.
+    same longitudes (:func:`lunanet.bench.render_passes`). Each track is rendered twice: the
+    first pass reads the DEM tiles, the second is the steady state (DEM reads cached). The
+    synthetic world is timed on the same poses in the same run for reference.
 """
 
 from __future__ import annotations
@@ -49,15 +50,18 @@ import numpy as np  # noqa: E402
 from scipy.ndimage import map_coordinates  # noqa: E402
 
 from lunanet import moon  # noqa: E402
+from lunanet.bench import pinned_threads, render_passes, summarize  # noqa: E402
 from lunanet.camera import Camera, project_points  # noqa: E402
 from lunanet.catalog import SOURCES, load_catalog  # noqa: E402
 from lunanet.errors import GeometryError  # noqa: E402
-from lunanet.render import Sun, apply_sensor, pose_over, render_radiance  # noqa: E402
+from lunanet.files import atomic_write_text  # noqa: E402
+from lunanet.render import Sun, pose_over, render_radiance  # noqa: E402
 from lunanet.render.dem import load_dem  # noqa: E402
 from lunanet.world import RealWorld, default_world  # noqa: E402
 
 _ROOT = Path(__file__).resolve().parents[1]
 _DEFAULT_DEM = _ROOT.parent / "shared" / "data" / "real" / "gld100_dem"
+DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_real_geometry.json"
 ALTITUDES_KM = (50.0, 100.0, 200.0, 300.0)
 N_AZ = 72
 LON_RANGE = (-160.0, 55.0)
@@ -65,14 +69,12 @@ LAT_MAX = 35.0
 
 
 def _stats(x) -> dict:
-    a = np.asarray(x, dtype=float)
-    a = a[np.isfinite(a)]
-    if len(a) == 0:
+    """:func:`lunanet.bench.summarize` of the finite values, quartiles as ``iqr``."""
+    s = summarize(x, percentiles=(10, 25, 50, 75, 90, 95), suffix="")
+    if not s["n"]:
         return {"n": 0}
-    q = np.percentile(a, [10, 25, 50, 75, 90, 95])
-    return {"median": float(q[2]), "iqr": [float(q[1]), float(q[3])], "p10": float(q[0]),
-            "p90": float(q[4]), "p95": float(q[5]), "max": float(a.max()),
-            "mean": float(a.mean()), "n": int(len(a))}
+    s["iqr"] = [s.pop("p25"), s.pop("p75")]
+    return s
 
 
 def _frame_axes(lat_deg, lon_deg):
@@ -386,15 +388,11 @@ def geometry(dem, catalog, n_craters: int, seed: int) -> dict:
 
 
 def speed(dem, catalog, n_tracks: int, n_frames: int, seed: int) -> dict:
-    cv2.setNumThreads(1)
     cam = Camera()
     rng = np.random.default_rng(seed + 1)
     real = RealWorld(catalog, dem=dem, seed=0)
     synth = default_world(0)
-    rec = {k: [] for k in ("first_wall", "first_cpu", "steady_wall", "steady_cpu",
-                           "synthetic_wall", "synthetic_cpu", "sensor_wall")}
-    n_truth, n_cat = [], []
-    warm = True
+    tracks = []
     for _ in range(n_tracks):
         lat0 = float(rng.uniform(-30, 30))
         lon0 = float(rng.uniform(LON_RANGE[0] + 10, LON_RANGE[1] - 10))
@@ -405,36 +403,15 @@ def speed(dem, catalog, n_tracks: int, n_frames: int, seed: int) -> dict:
         for i in range(n_frames):
             la, lo = _destination(lat0, lon0, heading, 4000.0 * i)
             poses.append(pose_over(la, lo, alt, heading))
-        for name in ("first", "steady", "synthetic"):
-            world = synth if name == "synthetic" else real
-            for i, pose in enumerate(poses):
-                t0, c0 = time.perf_counter(), time.process_time()
-                rad = render_radiance(pose, cam, sun, world=world, seed=i)
-                t1 = time.perf_counter()
-                apply_sensor(rad, 1.0, i)
-                t2, c2 = time.perf_counter(), time.process_time()
-                if warm:
-                    warm = False
-                    continue
-                rec[f"{name}_wall"].append((t2 - t0) * 1e3)
-                rec[f"{name}_cpu"].append((c2 - c0) * 1e3)
-                if name == "steady":
-                    rec["sensor_wall"].append((t2 - t1) * 1e3)
-                    n_truth.append(len(rad.truth))
-                    n_cat.append(rad.truth.n_catalog)
+        tracks.append((poses, sun))
+    with pinned_threads(1) as threads:
+        passes = render_passes(tracks, cam, [("first_visit", real), ("steady", real),
+                                             ("synthetic_same_poses", synth)])
     return {
         "camera": f"{cam.width}x{cam.height}, fov {cam.fov_deg} deg",
-        "tracks": n_tracks, "frames_per_track": n_frames, "threads": 1,
+        "tracks": n_tracks, "frames_per_track": n_frames, "threads": threads,
         "cpu_count": os.cpu_count(), "load_average_1min_at_end": os.getloadavg()[0],
-        "first_visit": {"frame_ms_wall": _stats(rec["first_wall"]),
-                        "frame_ms_cpu": _stats(rec["first_cpu"])},
-        "steady": {"frame_ms_wall": _stats(rec["steady_wall"]),
-                   "frame_ms_cpu": _stats(rec["steady_cpu"]),
-                   "apply_sensor_ms_wall": _stats(rec["sensor_wall"])},
-        "synthetic_same_poses": {"frame_ms_wall": _stats(rec["synthetic_wall"]),
-                                 "frame_ms_cpu": _stats(rec["synthetic_cpu"])},
-        "truth_craters_per_frame_mean": float(np.mean(n_truth)) if n_truth else None,
-        "catalog_craters_per_frame_mean": float(np.mean(n_cat)) if n_cat else None,
+        **passes,
     }
 
 
@@ -482,10 +459,9 @@ def _print(res: dict) -> None:
         print(f"{'pass':<22}{'clock':<6}{'median ms':>10}{'p10':>8}{'p90':>8}{'n':>5}")
         for name, d in (("real, first visit", s["first_visit"]), ("real, steady", s["steady"]),
                         ("synthetic, same poses", s["synthetic_same_poses"])):
-            for clock in ("wall", "cpu"):
-                st = d[f"frame_ms_{clock}"]
-                print(f"{name:<22}{clock:<6}{st['median']:>10.1f}{st['p10']:>8.1f}"
-                      f"{st['p90']:>8.1f}{st['n']:>5}")
+            for clock, pre in (("wall", ""), ("cpu", "cpu_")):
+                print(f"{name:<22}{clock:<6}{d[pre + 'median_ms']:>10.1f}"
+                      f"{d[pre + 'p10_ms']:>8.1f}{d[pre + 'p90_ms']:>8.1f}{d['n']:>5}")
 
 
 def _round(x, nd=4):
@@ -520,8 +496,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--dem-dir", type=Path, default=_DEFAULT_DEM)
     ap.add_argument("--skip-speed", action="store_true")
     ap.add_argument("--skip-geometry", action="store_true")
-    ap.add_argument("--out", type=Path,
-                    default=Path(__file__).with_name("results_real_geometry.json"))
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     a = ap.parse_args(argv)
     cv2.setNumThreads(1)
     dem = load_dem(a.dem_dir)
@@ -531,7 +506,7 @@ def main(argv: list[str] | None = None) -> dict:
         res["geometry"] = geometry(dem, catalog, a.craters, a.seed)
     if not a.skip_speed:
         res["speed"] = speed(dem, catalog, a.tracks, a.frames, a.seed)
-    a.out.write_text(_dumps(res) + "\n")
+    atomic_write_text(a.out, _dumps(res) + "\n")
     _print(res)
     print(f"written {a.out}")
     return res

@@ -1,7 +1,7 @@
 """Detector quality on real images (WAC val/test tiles, NAC images) at three brightness levels.
 
-    python benchmarks/eval_real.py --real-dir ../shared/data/real \
-        --out benchmarks/results/real_eval.json
+    python -m benchmarks.eval_real --real-dir ../shared/data/real \
+        [--out benchmarks/results/real_eval.json]
 
 Every row is what ``lunanet evaluate-detector --detector D [--trinary-params P] --images SET
 --brightness B`` reports (the same library call, with the tiles cut once per set). Test-set
@@ -13,9 +13,13 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from pathlib import Path
 
 from lunanet.catalog import load_catalog
 from lunanet.detect.evaluate_real import build_detector, evaluate_on_images, load_image_set
+from lunanet.files import atomic_write_text
+
+DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "real_eval.json"
 
 DETECTORS = (("lunanet", None), ("trinary", "synthetic"), ("trinary", "wac"))
 
@@ -27,7 +31,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--sets", default="wac-val,wac-test,nac-train,nac-test")
     ap.add_argument("--brightness", default="0.7,1.0,1.3")
     ap.add_argument("--weights", default=None)
-    ap.add_argument("--out", required=True)
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     a = ap.parse_args(argv)
     cat = load_catalog(a.data_dir)
     dets = {(n, p): build_detector(n, trinary_params=p,
@@ -49,8 +53,8 @@ def main(argv: list[str] | None = None) -> None:
                 print(f"{images:9s} {name:8s} {params or '-':9s} B {b:.1f}  P {d['precision']:.3f}"
                       f"  R {d['recall']:.3f}  F1 {d['f1']:.3f}  n_true {d['n_true']:4d}  "
                       f"dets {d['n_detections']:5d}  ms {d['ms_per_frame']:.1f}", flush=True)
-    with open(a.out, "w") as fh:
-        json.dump({"sources": sources, "rows": rows}, fh, indent=1, allow_nan=False)
+    atomic_write_text(a.out, json.dumps({"sources": sources, "rows": rows}, indent=1,
+                                        allow_nan=False))
 
 
 if __name__ == "__main__":

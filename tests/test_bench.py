@@ -168,3 +168,99 @@ def test_cli_bench_bad_threads_is_one_line_error(threads, capsys):
     assert main(["bench", "--quick", "--threads", threads, "--quiet"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error:") and err.strip().count("\n") == 0
+
+
+# ------------------------------------------------------------------ the statistics helper
+
+
+def test_summarize_known_sample_and_key_names():
+    out = bench.summarize([4.0, 1.0, 3.0, 2.0, float("nan"), float("inf")])
+    assert list(out) == ["median_ms", "p10_ms", "p90_ms", "min_ms", "max_ms", "mean_ms", "n"]
+    assert out["n"] == 4  # the non-finite values are left out
+    assert out["median_ms"] == 2.5 and out["min_ms"] == 1.0 and out["max_ms"] == 4.0
+    assert out["mean_ms"] == 2.5
+    assert out["p10_ms"] == pytest.approx(1.3) and out["p90_ms"] == pytest.approx(3.7)
+    cpu = bench.summarize([1.0, 2.0], prefix="cpu_", suffix="", percentiles=(2.5, 50, 75))
+    assert list(cpu) == ["cpu_median", "cpu_p2.5", "cpu_p75", "cpu_min", "cpu_max",
+                         "cpu_mean", "n"]
+
+
+def test_summarize_empty_sample_and_bad_percentiles():
+    out = bench.summarize([], suffix="")
+    assert out["n"] == 0 and out["median"] is None and out["max"] is None
+    for bad in ((), (50, 101), (-1,)):
+        with pytest.raises(ConfigError, match="percentiles"):
+            bench.summarize([1.0], percentiles=bad)
+
+
+def test_time_stage_keys_are_the_suites():
+    out = time_stage(lambda: None, warmup=0, repeats=3)
+    assert list(out) == [*_STATS, "cpu_median_ms", "cpu_p10_ms", "cpu_p90_ms", "n"]
+
+
+# ------------------------------------------------------------------ stages the benchmarks wrap
+
+
+def test_ekf_update_with_new_craters_keeps_the_state_size():
+    out = bench.ekf_update(20, warmup=1, repeats=3, per_frame=6, new_per_update=2)
+    assert out["features"] == out["features_after"] == 20
+    assert out["measurements_per_update"] == 6 and out["new_per_update"] == 2
+    plain = bench.ekf_update(20, warmup=1, repeats=3, per_frame=6)
+    assert "new_per_update" not in plain and plain["measurements_per_update"] == 6
+    for bad in (-1, 6, 1.5):
+        with pytest.raises(ConfigError, match="new_per_update"):
+            bench.ekf_update(20, warmup=0, repeats=1, per_frame=6, new_per_update=bad)
+
+
+def test_ekf_predict_times_the_filled_filter():
+    out = bench.ekf_predict(10, warmup=1, repeats=4)
+    assert out["n"] == 4 and out["features"] == 10 and out["state_dim"] == 36
+    assert out["median_ms"] > 0
+
+
+def test_render_passes_first_visit_then_steady():
+    from lunanet.camera import Camera
+    from lunanet.render import Sun, pose_over
+    from lunanet.world import make_world
+
+    cam = Camera(64, 64, 70.0)
+    world = make_world("synthetic")
+    poses = [pose_over(5.0, 10.0 + 0.05 * i, 100.0) for i in range(3)]
+    out = bench.render_passes([(poses, Sun(30.0, 90.0))], cam,
+                              [("first", world), ("again", world)])
+    assert set(out) == {"first", "again"}
+    assert out["first"]["n"] == 2 and out["again"]["n"] == 3  # the very first frame is warm-up
+    for fig in out.values():
+        assert fig["median_ms"] > 0 and fig["radiance_ms"]["n"] == fig["n"]
+        assert fig["truth_craters_per_frame_mean"] >= fig["catalog_craters_per_frame_mean"] >= 0
+    with pytest.raises(ConfigError, match="distinct"):
+        bench.render_passes([(poses, Sun(30.0, 90.0))], cam, [("a", world), ("a", world)])
+
+
+class _SunCounter:
+    """A stand-in detector that uses the sun: counts its calls and the azimuths given."""
+
+    name = "counter"
+    uses_sun = True
+
+    def __init__(self):
+        self.suns = []
+
+    def detect(self, image, *, sun_azimuth_image_rad=None):
+        self.suns.append(sun_azimuth_image_rad)
+        return [None] * int(image[0, 0])
+
+
+def test_detect_speed_gives_the_sun_and_counts_detections():
+    import numpy as np
+
+    det = _SunCounter()
+    images = [np.full((4, 4), 2, np.uint8), np.full((4, 4), 4, np.uint8)]
+    out = bench.detect_speed(det, images, sun_azimuth_image_rad=[0.1, 0.2], warmup=1, repeats=3)
+    assert out["n"] == 3 and out["detections_per_frame_mean"] == 3.0
+    assert det.suns == [0.1, 0.2, 0.1, 0.2, 0.1, 0.2]  # counted once each, then cycled
+    det.uses_sun = False
+    bench.detect_speed(det, images, sun_azimuth_image_rad=[0.1, 0.2], warmup=0, repeats=1)
+    assert det.suns[-1] is None
+    with pytest.raises(ConfigError, match="one sun azimuth per image"):
+        bench.detect_speed(det, images, sun_azimuth_image_rad=[0.1])

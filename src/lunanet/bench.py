@@ -16,7 +16,11 @@ settings used are stored beside it. LunaNet on a 1024x1024 image (seconds per me
 peak memory) runs in a fresh subprocess so that its peak resident set is its own.
 
 ``lunanet bench`` and ``python -m benchmarks`` call :func:`run_benchmarks` and print
-:func:`format_table`.
+:func:`format_table`. The scripts of ``benchmarks/`` are thin wrappers over the stages here
+(:func:`catalog_query`, :func:`ekf_update`, :func:`ekf_predict`, :func:`match_stage`,
+:func:`render_passes`, :func:`detect_speed`, :func:`lunanet_stages`) and summarise every other
+distribution they report with :func:`summarize`, the one statistics helper; they write their
+JSON under ``benchmarks/results/``.
 """
 
 from __future__ import annotations
@@ -44,17 +48,22 @@ __all__ = [
     "EKF_SIZES",
     "Scene",
     "catalog_query",
+    "detect_speed",
     "detect_stages",
+    "ekf_predict",
     "ekf_update",
     "format_table",
+    "lunanet_stages",
     "machine_info",
     "make_scene",
     "match_stage",
     "megapixel_probe",
     "nav_step",
     "pinned_threads",
+    "render_passes",
     "render_stage",
     "run_benchmarks",
+    "summarize",
     "time_stage",
 ]
 
@@ -138,20 +147,69 @@ def time_stage(
         if i >= warmup:
             wall[i - warmup] = (t1 - t0) * 1e3
             cpu[i - warmup] = (c1 - c0) * 1e3
-    p10, p50, p90 = np.percentile(wall, [10, 50, 90])
-    c10, c50, c90 = np.percentile(cpu, [10, 50, 90])
-    return {
-        "median_ms": float(p50),
-        "p10_ms": float(p10),
-        "p90_ms": float(p90),
-        "min_ms": float(wall.min()),
-        "max_ms": float(wall.max()),
-        "mean_ms": float(wall.mean()),
-        "cpu_median_ms": float(c50),
-        "cpu_p10_ms": float(c10),
-        "cpu_p90_ms": float(c90),
-        "n": int(repeats),
+    return _clock_stats(wall, cpu)
+
+
+def summarize(
+    values: Any,
+    *,
+    percentiles: Sequence[float] = (10, 50, 90),
+    suffix: str = "_ms",
+    prefix: str = "",
+) -> dict[str, float | int | None]:
+    """Distribution summary of a sample: the one statistics helper of the benchmarks.
+
+    Parameters
+    ----------
+    values : array_like
+        The sample (any shape; flattened). Values that are not finite are left out.
+    percentiles : sequence of float
+        Percentiles to report, in [0, 100]; ``50`` is reported as ``median``, the others as
+        ``p<q>`` (``p10``, ``p90``, ``p2.5``).
+    suffix, prefix : str
+        Put around every key but ``n``: the unit (default ``"_ms"``: ``median_ms``,
+        ``p10_ms``) and the clock or quantity (``prefix="cpu_"``: ``cpu_median_ms``).
+
+    Returns
+    -------
+    dict
+        ``median`` (when 50 is asked for) first, then the other percentiles in the order
+        given, ``min``, ``max``, ``mean`` (floats, in the unit of ``values``; ``None`` for an
+        empty sample) and ``n`` (the finite values counted).
+
+    Raises
+    ------
+    ConfigError
+        A percentile outside [0, 100] or no percentile.
+    """
+    qs = [float(q) for q in percentiles]
+    if not qs or any(not 0.0 <= q <= 100.0 for q in qs):
+        raise ConfigError(f"percentiles must be numbers in [0, 100]; got {percentiles!r}")
+    a = np.asarray(values, dtype=float).reshape(-1)
+    a = a[np.isfinite(a)]
+    names = ["median" if q == 50.0 else f"p{q:g}" for q in qs]
+    order = sorted(range(len(qs)), key=lambda i: names[i] != "median")
+    if a.size:
+        pct = np.percentile(a, qs)
+        stats = [float(pct[i]) for i in order] + [float(a.min()), float(a.max()), float(a.mean())]
+    else:
+        stats = [None] * (len(qs) + 3)
+    keys = [names[i] for i in order] + ["min", "max", "mean"]
+    out: dict[str, float | int | None] = {
+        f"{prefix}{k}{suffix}": v for k, v in zip(keys, stats, strict=True)
     }
+    out["n"] = int(a.size)
+    return out
+
+
+def _clock_stats(wall_ms: Any, cpu_ms: Any) -> dict[str, Any]:
+    """:func:`time_stage`'s figures from per-call wall and process-CPU times (ms)."""
+    out = summarize(wall_ms)
+    n = out.pop("n")
+    cpu = summarize(cpu_ms, prefix="cpu_")
+    out.update({k: cpu[k] for k in ("cpu_median_ms", "cpu_p10_ms", "cpu_p90_ms")})
+    out["n"] = n
+    return out
 
 
 def _blas_threads() -> int | None:
@@ -327,6 +385,155 @@ def render_stage(scene: Scene, *, warmup: int = 2, repeats: int = 40) -> dict[st
     return out
 
 
+def render_passes(
+    tracks: Sequence[tuple[Sequence[Any], Any]],
+    camera: Any,
+    passes: Sequence[tuple[str, Any]],
+    *,
+    brightness: float = 1.0,
+) -> dict[str, dict[str, Any]]:
+    """Time frames (radiance, then sensor) along ground tracks, one pass per world and track.
+
+    For each track in turn, each pass ``(name, world)`` renders the track's poses in order
+    (frame ``i`` with seed ``i``). A world named by two consecutive passes shows the cost of
+    a first visit (its crater tiles generated or its DEM windows read) and then the steady
+    state; every frame is timed once. The very first frame of the run is a warm-up (tables,
+    caches) and is not counted.
+
+    Parameters
+    ----------
+    tracks : sequence of (poses, sun)
+        Each track's camera poses (:class:`lunanet.camera.Pose`) and its
+        :class:`lunanet.render.Sun`.
+    camera : lunanet.camera.Camera
+    passes : sequence of (str, world)
+        Pass names (distinct) and the world each renders (:func:`lunanet.world.make_world`).
+    brightness : float
+        Scene brightness given to :func:`lunanet.render.apply_sensor`.
+
+    Returns
+    -------
+    dict
+        Per pass name: :func:`time_stage`'s figures of the whole frame (wall and process CPU,
+        ms), ``radiance_ms`` and ``sensor_ms`` (:func:`summarize` of the wall time of
+        ``render_radiance`` and of ``apply_sensor``), ``truth_craters_per_frame_mean`` and
+        ``catalog_craters_per_frame_mean`` (``None`` when nothing was counted).
+
+    Raises
+    ------
+    ConfigError
+        No pass, or two passes with the same name.
+    """
+    from lunanet.render import apply_sensor, render_radiance
+
+    names = [name for name, _ in passes]
+    if not names or len(set(names)) != len(names):
+        raise ConfigError(f"passes need distinct names, at least one; got {names!r}")
+    rec = {n: {"wall": [], "cpu": [], "radiance": [], "sensor": [], "truth": [], "catalog": []}
+           for n in names}
+    warm = True
+    for poses, sun in tracks:
+        for name, world in passes:
+            r = rec[name]
+            for i, pose in enumerate(poses):
+                t0, c0 = time.perf_counter(), time.process_time()
+                rad = render_radiance(pose, camera, sun, world=world, seed=i)
+                t1 = time.perf_counter()
+                apply_sensor(rad, brightness, i)
+                t2, c2 = time.perf_counter(), time.process_time()
+                if warm:  # the very first frame loads tables and caches
+                    warm = False
+                    continue
+                r["wall"].append((t2 - t0) * 1e3)
+                r["cpu"].append((c2 - c0) * 1e3)
+                r["radiance"].append((t1 - t0) * 1e3)
+                r["sensor"].append((t2 - t1) * 1e3)
+                r["truth"].append(len(rad.truth))
+                r["catalog"].append(rad.truth.n_catalog)
+
+    def mean(v: list[int]) -> float | None:
+        return float(np.mean(v)) if v else None
+
+    return {name: {**_clock_stats(r["wall"], r["cpu"]), "radiance_ms": summarize(r["radiance"]),
+                   "sensor_ms": summarize(r["sensor"]),
+                   "truth_craters_per_frame_mean": mean(r["truth"]),
+                   "catalog_craters_per_frame_mean": mean(r["catalog"])}
+            for name, r in rec.items()}
+
+
+def detect_speed(
+    detector: Any,
+    images: Sequence[np.ndarray],
+    *,
+    sun_azimuth_image_rad: Sequence[float] | None = None,
+    warmup: int = 1,
+    repeats: int = 5,
+) -> dict[str, Any]:
+    """Time ``detector.detect`` on ``images`` (cycled), after an untimed count of detections.
+
+    A detector that uses the sun (:func:`lunanet.detect.uses_sun`: trinary) is given each
+    image's ``sun_azimuth_image_rad`` (rad) when those are given, as in evaluation and in the
+    closed loop; otherwise it estimates the sun itself. Returns :func:`time_stage`'s dict with
+    ``detections_per_frame_mean`` (over ``images``, one untimed call each).
+
+    Raises
+    ------
+    ConfigError
+        ``sun_azimuth_image_rad`` given with a length other than ``len(images)``.
+    """
+    from lunanet.detect import uses_sun
+
+    if sun_azimuth_image_rad is not None and len(sun_azimuth_image_rad) != len(images):
+        raise ConfigError(f"one sun azimuth per image: {len(images)} images, "
+                          f"{len(sun_azimuth_image_rad)} azimuths")
+    sun = sun_azimuth_image_rad if uses_sun(detector) else None
+
+    def kw(k: int) -> dict[str, float]:
+        return {} if sun is None else {"sun_azimuth_image_rad": sun[k]}
+
+    n = float(np.mean([len(detector.detect(images[k], **kw(k))) for k in range(len(images))]))
+    nxt = _cycle(list(range(len(images))))
+
+    def one() -> None:
+        k = nxt()
+        detector.detect(images[k], **kw(k))
+
+    out = time_stage(one, warmup=warmup, repeats=repeats)
+    out["detections_per_frame_mean"] = n
+    return out
+
+
+def lunanet_stages(
+    lunanet: Any, images: Sequence[np.ndarray], *, warmup: int = 1, repeats: int = 5
+) -> dict[str, dict[str, Any]]:
+    """Time LunaNet's network, its post-processing and the whole ``detect`` on ``images``.
+
+    Returns ``lunanet_network`` (``probability``: standardise, U-Net, sigmoid),
+    ``lunanet_postprocess`` (``probability_to_ellipses`` on the network's maps of the same
+    images) and ``lunanet_total`` (``detect``), each :func:`time_stage`'s dict with
+    ``detections_per_frame_mean``. Run inside :func:`pinned_threads`, with a detector that
+    does not set threads itself (``LunaNetDetector(threads=None)``).
+    """
+    from lunanet.detect.postprocess import probability_to_ellipses
+
+    probs = [lunanet.probability(im) for im in images]
+    cfg = lunanet.postprocess
+    n = float(np.mean([len(probability_to_ellipses(p, cfg)) for p in probs]))
+    out: dict[str, dict[str, Any]] = {}
+    nxt = _cycle(images)
+    out["lunanet_network"] = time_stage(lambda: lunanet.probability(nxt()), warmup=warmup,
+                                        repeats=repeats)
+    nxt = _cycle(probs)
+    out["lunanet_postprocess"] = time_stage(lambda: probability_to_ellipses(nxt(), cfg),
+                                            warmup=warmup, repeats=repeats)
+    nxt = _cycle(images)
+    out["lunanet_total"] = time_stage(lambda: lunanet.detect(nxt()), warmup=warmup,
+                                      repeats=repeats)
+    for fig in out.values():
+        fig["detections_per_frame_mean"] = n
+    return out
+
+
 def detect_stages(
     scene: Scene, lunanet: Any, trinary: Any, *, warmup: int = 2, repeats: int = 30
 ) -> dict[str, dict[str, Any]]:
@@ -338,51 +545,30 @@ def detect_stages(
     Returns
     -------
     dict
-        ``lunanet_network`` (``probability``: standardise, U-Net, sigmoid),
-        ``lunanet_postprocess`` (``probability_to_ellipses`` on the network's maps of the
-        same frames), ``lunanet_postprocess_ringmask`` (the same on the true ring masks: the
-        cost when every rim is found, whatever the state of the weights),
-        ``lunanet_total`` (``detect``), ``trinary`` (``detect`` with the sun azimuth given,
-        as in evaluation and in the closed loop); each :func:`time_stage`'s dict, with
+        ``lunanet_network``, ``lunanet_postprocess``, ``lunanet_total``
+        (:func:`lunanet_stages`), ``lunanet_postprocess_ringmask`` (the post-processing on
+        the true ring masks: the cost when every rim is found, whatever the state of the
+        weights) and ``trinary`` (:func:`detect_speed`, the sun azimuth given, as in
+        evaluation and in the closed loop); each :func:`time_stage`'s dict, with
         ``detections_per_frame_mean``.
     """
     from lunanet.detect.postprocess import probability_to_ellipses
 
     frames = list(range(min(scene.n_frames, int(warmup) + int(repeats))))
-    probs = [lunanet.probability(scene.images[k]) for k in frames]
+    images = [scene.images[k] for k in frames]
+    out = lunanet_stages(lunanet, images, warmup=warmup, repeats=repeats)
     rings = [scene.masks[k].astype(np.float32) for k in frames]
-    n_lun = float(np.mean([len(probability_to_ellipses(p, lunanet.postprocess)) for p in probs]))
-    n_ring = float(np.mean([len(probability_to_ellipses(p, lunanet.postprocess))
-                            for p in rings]))
-    n_tri = float(np.mean([len(trinary.detect(scene.images[k],
-                                              sun_azimuth_image_rad=scene.sun_azimuth_image_rad[k]))
-                           for k in frames]))
     cfg = lunanet.postprocess
-    out: dict[str, dict[str, Any]] = {}
-    nxt = _cycle(frames)
-    out["lunanet_network"] = time_stage(lambda: lunanet.probability(scene.images[nxt()]),
-                                        warmup=warmup, repeats=repeats)
-    nxt = _cycle(probs)
-    out["lunanet_postprocess"] = time_stage(lambda: probability_to_ellipses(nxt(), cfg),
-                                            warmup=warmup, repeats=repeats)
+    n_ring = float(np.mean([len(probability_to_ellipses(p, cfg)) for p in rings]))
     nxt = _cycle(rings)
     out["lunanet_postprocess_ringmask"] = time_stage(
         lambda: probability_to_ellipses(nxt(), cfg), warmup=warmup, repeats=repeats)
-    nxt = _cycle(frames)
-    out["lunanet_total"] = time_stage(lambda: lunanet.detect(scene.images[nxt()]),
-                                      warmup=warmup, repeats=repeats)
-
-    def tri() -> None:
-        k = nxt()
-        trinary.detect(scene.images[k], sun_azimuth_image_rad=scene.sun_azimuth_image_rad[k])
-
-    nxt = _cycle(frames)
-    out["trinary"] = time_stage(tri, warmup=warmup, repeats=repeats)
-    for key, n in (("lunanet_network", n_lun), ("lunanet_postprocess", n_lun),
-                   ("lunanet_postprocess_ringmask", n_ring), ("lunanet_total", n_lun),
-                   ("trinary", n_tri)):
-        out[key]["detections_per_frame_mean"] = n
-    return out
+    out["lunanet_postprocess_ringmask"]["detections_per_frame_mean"] = n_ring
+    out["trinary"] = detect_speed(
+        trinary, images, sun_azimuth_image_rad=[scene.sun_azimuth_image_rad[k] for k in frames],
+        warmup=warmup, repeats=repeats)
+    return {k: out[k] for k in ("lunanet_network", "lunanet_postprocess",
+                                "lunanet_postprocess_ringmask", "lunanet_total", "trinary")}
 
 
 def match_stage(
@@ -435,33 +621,32 @@ def _points_in_view(camera: Any, pose: Any, n: int, rng: np.random.Generator) ->
     return moon.ray_sphere(pose.position, rays, moon.RADIUS_M)[0]
 
 
-def ekf_update(
-    n_features: int, *, warmup: int = 5, repeats: int = 40, per_frame: int = 15, seed: int = 0
-) -> dict[str, Any]:
-    """Time :meth:`lunanet.nav.CraterEKF.update` with ``n_features`` craters in the state.
+def _filled_ekf(
+    n: int, *, per_frame: int, seed: int, spare: int = 0, room: int = 0
+) -> tuple[Any, Any, Callable[[Any], list[tuple[int, np.ndarray, np.ndarray]]],
+           np.random.Generator]:
+    """A crater EKF holding ``n`` craters, filled through its own updates (see ekf_update).
 
-    The filter is filled through its own updates (``per_frame`` new craters a frame, all in
-    view of a nadir camera at 100 km); then each timed update fuses ``per_frame`` craters
-    already in the state (the usual frame), after an untimed 2.5 s prediction. Catalog
-    positions carry 100 m errors, pixels 1 px noise. Run with one BLAS thread (see the note
-    in :func:`run_benchmarks`).
+    ``spare`` more craters are made for later frames (ids ``n`` on), ``room`` more fit in the
+    state. Returns the filter, the pose, ``obs(ids)`` (one frame's observations of those
+    craters: 1 px pixel noise, catalog positions 100 m off) and the generator.
     """
     from lunanet.camera import Camera, project_points
     from lunanet.nav import CraterEKF, EKFConfig
     from lunanet.render import pose_over
 
-    if int(n_features) != n_features or n_features < 1:
-        raise ConfigError(f"n_features must be a whole number >= 1; got {n_features}")
-    n = int(n_features)
+    if int(n) != n or n < 1:
+        raise ConfigError(f"n_features must be a whole number >= 1; got {n}")
+    n = int(n)
     rng = np.random.default_rng([int(seed), n])
     cam = Camera()
     pose = pose_over(11.0, 40.0, 100.0)
-    truth = _points_in_view(cam, pose, n, rng)
+    truth = _points_in_view(cam, pose, n + int(spare), rng)
     catalog = truth + rng.normal(0.0, 100.0, truth.shape)
     xy_true, _ = project_points(cam, pose, truth)
     p0 = np.diag([1.0] * 3 + [1e6] * 3)
     ekf = CraterEKF(np.zeros(3), pose.position + rng.normal(0.0, 1000.0, 3), p0, cam,
-                    EKFConfig(max_features=max(n, 10)))
+                    EKFConfig(max_features=max(n + int(room), 10)))
 
     def obs(ids: Any) -> list[tuple[int, np.ndarray, np.ndarray]]:
         return [(int(i), xy_true[i] + rng.normal(0.0, 1.0, 2), catalog[i]) for i in ids]
@@ -470,16 +655,77 @@ def ekf_update(
         ekf.update(pose.R, obs(range(start, min(start + per_frame, n))))
     if ekf.n_features != n:
         raise RuntimeError(f"the EKF kept {ekf.n_features} of {n} craters while filling")
-    m = min(per_frame, n)
+    return ekf, pose, obs, rng
+
+
+def ekf_update(
+    n_features: int, *, warmup: int = 5, repeats: int = 40, per_frame: int = 15, seed: int = 0,
+    new_per_update: int = 0,
+) -> dict[str, Any]:
+    """Time :meth:`lunanet.nav.CraterEKF.update` with ``n_features`` craters in the state.
+
+    The filter is filled through its own updates (``per_frame`` new craters a frame, all in
+    view of a nadir camera at 100 km); then each timed update fuses ``per_frame`` craters
+    already in the state (the usual frame), after an untimed 2.5 s prediction. Catalog
+    positions carry 100 m errors, pixels 1 px noise. Run with one BLAS thread (see the note
+    in :func:`run_benchmarks`).
+
+    With ``new_per_update = k > 0`` each timed frame holds ``per_frame - k`` known and ``k``
+    new craters (the state grows: the cost of adding craters); the new ones are marginalised
+    again, untimed, so the size stays ``n_features``. The result then says
+    ``new_per_update``.
+    """
+    k_new = int(new_per_update)
+    if k_new != new_per_update or not 0 <= k_new < per_frame:
+        raise ConfigError(f"new_per_update must be a whole number in [0, per_frame); got "
+                          f"{new_per_update!r} with per_frame={per_frame}")
+    spare = k_new * (int(warmup) + int(repeats))
+    ekf, pose, obs, rng = _filled_ekf(n_features, per_frame=per_frame, seed=seed, spare=spare,
+                                      room=k_new)
+    n = int(n_features)
+    m = min(per_frame - k_new, n)
+    fresh = iter(range(n, n + spare))
+    added: list[tuple[Any, ...]] = []
+
+    def drop_added() -> None:
+        while added:
+            ekf.marginalise_features(added.pop())
 
     def next_frame() -> list[tuple[int, np.ndarray, np.ndarray]]:
+        drop_added()
         ekf.predict(np.zeros(3), 2.5)
-        return obs(rng.choice(n, size=m, replace=False))
+        ids = rng.choice(n, size=m, replace=False)
+        if k_new:
+            ids = [*ids.tolist(), *(next(fresh) for _ in range(k_new))]
+        return obs(ids)
 
-    out = time_stage(lambda o: ekf.update(pose.R, o), warmup=warmup, repeats=repeats,
-                     setup=next_frame)
-    out.update(features=n, state_dim=6 + 3 * n, measurements_per_update=m,
+    if k_new:
+        def update(o: Any) -> None:
+            added.append(ekf.update(pose.R, o).added_ids)
+    else:
+        def update(o: Any) -> None:
+            ekf.update(pose.R, o)
+
+    out = time_stage(update, warmup=warmup, repeats=repeats, setup=next_frame)
+    drop_added()
+    out.update(features=n, state_dim=6 + 3 * n, measurements_per_update=m + k_new,
                features_after=ekf.n_features)
+    if k_new:
+        out["new_per_update"] = k_new
+    return out
+
+
+def ekf_predict(
+    n_features: int, *, warmup: int = 5, repeats: int = 40, per_frame: int = 15, seed: int = 0
+) -> dict[str, Any]:
+    """Time :meth:`lunanet.nav.CraterEKF.predict` (2.5 s) with ``n_features`` craters.
+
+    The filter is the one :func:`ekf_update` times (same seed, same craters). Returns
+    :func:`time_stage`'s dict with ``features`` and ``state_dim``.
+    """
+    ekf, _, _, _ = _filled_ekf(n_features, per_frame=per_frame, seed=seed)
+    out = time_stage(lambda: ekf.predict(np.zeros(3), 2.5), warmup=warmup, repeats=repeats)
+    out.update(features=int(n_features), state_dim=6 + 3 * int(n_features))
     return out
 
 

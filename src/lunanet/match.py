@@ -1,20 +1,21 @@
 """Crater identification: detected rims matched to catalog craters around the estimated pose.
 
 The navigator calls :func:`match_craters` once per frame with the detector's ellipses, the
-catalog, the camera, the *estimated* camera pose and its position uncertainty. Four stages:
+catalog, the camera, the *estimated* camera pose and its position uncertainty. Four stages,
+each a function of its own that :func:`match_craters` calls in turn:
 
-1. **Prediction.** The catalog craters that can be in the frame, given the estimated pose and
-   its position uncertainty, are selected with the catalog's KD-tree
+1. **Prediction** (:func:`predict_craters`). The catalog craters that can be in the frame, given
+   the estimated pose and its position uncertainty, are selected with the catalog's KD-tree
    (:func:`lunanet.catalog.visible_craters`) in an image grown by a margin of ``k sigma / GSD``
    pixels, and projected to their expected ellipses (exact conic projection). For each one the
    Jacobian ``J`` (px/m) of its image centre with respect to the camera position gives the
-   predicted centre covariance ``J P J^T + R`` (``P`` the position covariance, ``R`` the detection
-   and catalog-position noise) and the predicted diameter variance. The craters are where
-   the catalog puts them (:attr:`lunanet.catalog.CraterCatalog.positions_m`): on the 1737.4 km
-   sphere, or, for a catalog placed on an elevation model
-   (:func:`lunanet.catalog.catalog.catalog_on_dem`), each rim circle at its terrain height;
-   over real terrain that moves and scales the predicted ellipses by the parallax of
-   kilometres of relief (2-3 % of their size, up to a few px at 100 km).
+   predicted centre covariance ``J P J^T + R`` (``P`` the position covariance, ``R`` the
+   detection and catalog-position noise) and the predicted diameter variance. The craters are
+   where the catalog puts them (:attr:`lunanet.catalog.CraterCatalog.positions_m`): on the
+   1737.4 km sphere, or, for a catalog placed on an elevation model
+   (:func:`lunanet.catalog.catalog.catalog_on_dem`), each rim circle at its terrain height; over
+   real terrain that moves and scales the predicted ellipses by the parallax of kilometres of
+   relief (2-3 % of their size, up to a few px at 100 km).
 
 2. **Assignment.** The paper's least-squares cost over centre position and diameter (Downes et
    al. 2020: squared centre distance plus weighted squared diameter difference), here normalised
@@ -27,7 +28,7 @@ catalog, the camera, the *estimated* camera pose and its position uncertainty. F
    :attr:`MatchConfig.gate_chi2` (a chi-square quantile, 3 degrees of freedom for ``w = 1``),
    or whose diameters alone differ by more than :attr:`MatchConfig.diameter_gate_sigma`
    sigma, is not admissible; nor are detections (and predicted craters) centred outside the
-   image (:attr:`MatchConfig.ignore_outside_image`).
+   image (:attr:`MatchConfig.ignore_outside_image`): the wide gate, ``_gate_candidates``.
 
    A position error shifts the whole predicted pattern together, so the pairs admissible under
    the wide prior gate are first made to vote on a common shift: two candidate pairs agree when
@@ -35,18 +36,18 @@ catalog, the camera, the *estimated* camera pose and its position uncertainty. F
    under the covariance ``(J_k - J_l) P (J_k - J_l)^T + R_k + R_l`` (a pure translation cancels
    exactly, a scale change from an altitude error nearly). The pair with the most agreeing
    distinct detections wins; its supporters give a Kalman-style estimate of the position error
-   ``dp`` and its posterior covariance ``P+``. Every expected crater is then moved by ``J dp``,
-   its covariance shrunk to ``J P+ J^T + R``, and a global one-to-one assignment
+   ``dp`` and its posterior covariance ``P+`` (``_vote_shift``). Every expected crater is then
+   moved by ``J dp``, its covariance shrunk to ``J P+ J^T + R``, and a global one-to-one assignment
    (:func:`scipy.optimize.linear_sum_assignment`, with a "no match" option at the gate cost for
    every detection) pairs detections with expected craters under that tight gate, so one
-   expected crater never takes two detections.
+   expected crater never takes two detections (``_assign_pairs``).
 
 3. **Outlier rejection.** The assigned pairs (expected centre -> detected centre) are checked
    with affine RANSAC (:func:`ransac_affine`, seeded; the linear part of a hypothesis must stay
    within the distortion a position error of the stated uncertainty can cause); only inliers
-   are accepted. Frames with fewer than :attr:`MatchConfig.min_ransac_pairs` assigned pairs,
-   or whose RANSAC finds fewer than :attr:`MatchConfig.min_inliers` inliers, use the fallback
-   rule:
+   are accepted (``_verify_ransac``). Frames with fewer than
+   :attr:`MatchConfig.min_ransac_pairs` assigned pairs, or whose RANSAC finds fewer than
+   :attr:`MatchConfig.min_inliers` inliers, use the fallback rule (``_fallback_rule``):
 
    * *cluster* -- at least two assigned pairs that voted for the same shift (an unambiguous
      vote: no disjoint shift with as many votes) are accepted if each lies within the tight
@@ -59,7 +60,8 @@ catalog, the camera, the *estimated* camera pose and its position uncertainty. F
      :attr:`MatchConfig.single_max_sigma_px` (a lone pair cannot be cross-checked);
    * anything else: no match in this frame.
 
-4. **Result.** :class:`Match` records and per-frame statistics in :class:`MatchResult`.
+4. **Result.** :class:`Match` records (``_match_records``) and per-frame statistics in
+   :class:`MatchResult`.
 
 The noise model (:attr:`MatchConfig.detection_sigma_px`, :attr:`MatchConfig.diameter_sigma_frac`)
 should fit the detector; :func:`lunanet.sim.evaluate_matcher.calibrate_match_config` measures
@@ -1126,9 +1128,9 @@ def match_craters(
     """Identify detected crater rims as catalog craters, given the estimated camera pose.
 
     The stages of the module docstring, one function each: :func:`predict_craters`,
-    :func:`_gate_candidates` (wide gate), :func:`_vote_shift` (shift vote and position-error
-    estimate), :func:`_assign_pairs` (tight one-to-one assignment), :func:`_verify_ransac`
-    (affine RANSAC) and, when it accepts nothing, :func:`_fallback_rule` (cluster or single).
+    ``_gate_candidates`` (wide gate), ``_vote_shift`` (shift vote and position-error
+    estimate), ``_assign_pairs`` (tight one-to-one assignment), ``_verify_ransac`` (affine
+    RANSAC) and, when it accepts nothing, ``_fallback_rule`` (cluster or single).
 
     Parameters
     ----------

@@ -167,7 +167,9 @@ def test_files_that_are_not_weights_are_model_errors(tmp_path: Path) -> None:
     blob = torch.load(DEFAULT_WEIGHTS, weights_only=True)
     blob["unet_config"] = {**blob["unet_config"], "width": blob["unet_config"]["width"] * 2}
     torch.save(blob, wrong)
-    with pytest.raises(ModelError, match="do not fit"):
+    # A lunanet-unet/2 file carries the digest of its own content, so the edited network is
+    # caught by that check before the shapes are tried; a format-1 file fails on the shapes.
+    with pytest.raises(ModelError, match="do not fit|digest stored in the file"):
         load_weights(wrong)
     bad_sidecar = tmp_path / "x.pt"
     shutil.copy(DEFAULT_WEIGHTS, bad_sidecar)
@@ -258,14 +260,14 @@ def test_detect_file_roundtrip(tmp_path: Path, bowls: np.ndarray) -> None:
 
 # --- regression on a fixed rendered frame ------------------------------------------------------
 
-# Measured with the shipped weights (training run .train/run4: run3 fine-tuned for 8,000
-# steps, threshold 0.4, default post-processing with the floor and arc steps, bfloat16 on this
-# machine): 39 detections, 26 of the 27 recall-eligible catalog craters found (recall 0.963),
-# precision 1.0. (run3 weights, paper pipeline only: 23/27, 0.852.)
+# Measured with the shipped weights (training run .train/real3: from random weights on WAC,
+# real-terrain and synthetic frames, best step 2,500, threshold 0.5, bfloat16 on this machine):
+# 31 detections, 23 of the 27 recall-eligible catalog craters found (recall 0.852), precision
+# 0.935. (run4 weights, trained on synthetic frames only: 26/27, 0.963, precision 1.0.)
 # The floors sit below those figures; when new weights are shipped, re-measure with
 #   .venv/bin/pytest tests/detect/test_lunanet_detector.py -k regression -s
-# and raise them to just below the new figures.
-REGRESSION_MIN_RECALL = 0.88
+# and set them to just below the new figures.
+REGRESSION_MIN_RECALL = 0.80
 REGRESSION_MIN_PRECISION = 0.90
 
 
@@ -314,10 +316,11 @@ def test_bfloat16_inference_finds_the_same_craters(bowls: np.ndarray) -> None:
 # --- regression on real LROC WAC tiles (validation region) -------------------------------------
 
 # Three orthographic 256x256 tiles of the WAC validation region at 1,895 m/px with the catalog
-# rims inside them (tests/data/make_wac_fixtures.py; public-domain imagery). Measured with the
-# shipped weights: see WAC_REGRESSION_* below and the model card. The floors sit just below.
-WAC_REGRESSION_MIN_RECALL = 0.0
-WAC_REGRESSION_MIN_PRECISION = 0.0
+# rims inside them (tests/data/make_wac_fixtures.py; public-domain imagery). The floors sit just
+# below what the shipped weights measure.
+# real3 weights: precision 0.883, recall 0.471 (F1 0.614); run4 weights: 1.000 / 0.196.
+WAC_REGRESSION_MIN_RECALL = 0.42
+WAC_REGRESSION_MIN_PRECISION = 0.83
 WAC_TILES = Path(__file__).resolve().parents[1] / "data" / "wac_val_tiles.npz"
 
 

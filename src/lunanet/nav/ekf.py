@@ -77,7 +77,8 @@ up to :attr:`EKFConfig.max_features`, beyond which the longest-unseen craters ar
 
 The matrices of one update are small (tens of columns), and a multi-threaded BLAS loses more
 to thread hand-over than it gains, badly so on a loaded machine: run the filter with
-``OPENBLAS_NUM_THREADS=1`` (``benchmarks/bench_ekf.py`` does).
+``OPENBLAS_NUM_THREADS=1`` (``benchmarks/bench_ekf.py`` pins it with
+:func:`lunanet.bench.pinned_threads`).
 
 References
 ----------
@@ -731,27 +732,8 @@ class CraterEKF:
         a_all = np.zeros((m, 2, 3))
         y_all = np.zeros((m, 2))
         if m:
-            x = self._x
-            means = cat.copy()
-            sig = np.empty((m, 3, 3))  # covariance of X_F - X_c
-            pcc = self._sym_outer(_POS)
-            known = np.flatnonzero(~new)
-            if known.size:
-                starts = np.array([_NC + 3 * self._index[ids[i]] for i in known])
-                fc = starts[:, None] + np.arange(3)
-                means[known] = x[fc]
-                pff = self._sym(fc[:, :, None], fc[:, None, :])
-                pfc = self._sym(fc[:, :, None], _POS[None, None, :])
-                sig[known] = pff - pfc - np.transpose(pfc, (0, 2, 1)) + pcc
-            for i in np.flatnonzero(new):
-                pf = covs[i]
-                if pf is None:
-                    pf = feature_prior_covariance(
-                        cat[i], cfg.feature_sigma_horizontal_m, cfg.feature_sigma_vertical_m
-                    )
-                prior_cov[i] = pf
-                sig[i] = pf + pcc
-            zhat, a_mat, depth = measurement_model(R, means - x[3:6])
+            means, sig, prior_cov = self._feature_priors(ids, cat, covs, new)
+            zhat, a_mat, depth = measurement_model(R, means - self._x[3:6])
             front = depth >= cfg.min_depth_m
             f = self._camera.focal_px
             z = (pix - np.array([self._camera.cx, self._camera.cy])) / f
@@ -773,6 +755,44 @@ class CraterEKF:
                 elif not nis[i] <= thr:
                     reasons[i] = "gate"
         return _Gated(innov_px, nis, tuple(reasons), prior_cov, a_all, y_all)
+
+    def _feature_priors(
+        self,
+        ids: list[Hashable],
+        cat: np.ndarray,
+        covs: list[np.ndarray | None],
+        new: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, dict[int, np.ndarray]]:
+        """Prior means of the observed craters and covariances of ``X_F - X_c``.
+
+        Returns the means (m, 3) MCMF m, the covariances (m, 3, 3) m^2 and the new craters'
+        own prior covariances by observation index. Known craters: their state estimate and
+        joint covariance with the camera position. New craters: their catalog position and
+        covariance (``covs[i]``, else the :class:`EKFConfig` sigmas in the local tangent
+        frame) plus the camera position's.
+        """
+        cfg = self._config
+        means = cat.copy()
+        sig = np.empty((len(ids), 3, 3))  # covariance of X_F - X_c
+        pcc = self._sym_outer(_POS)
+        prior_cov: dict[int, np.ndarray] = {}
+        known = np.flatnonzero(~new)
+        if known.size:
+            starts = np.array([_NC + 3 * self._index[ids[i]] for i in known])
+            fc = starts[:, None] + np.arange(3)
+            means[known] = self._x[fc]
+            pff = self._sym(fc[:, :, None], fc[:, None, :])
+            pfc = self._sym(fc[:, :, None], _POS[None, None, :])
+            sig[known] = pff - pfc - np.transpose(pfc, (0, 2, 1)) + pcc
+        for i in np.flatnonzero(new):
+            pf = covs[i]
+            if pf is None:
+                pf = feature_prior_covariance(
+                    cat[i], cfg.feature_sigma_horizontal_m, cfg.feature_sigma_vertical_m
+                )
+            prior_cov[i] = pf
+            sig[i] = pf + pcc
+        return means, sig, prior_cov
 
     def _make_room(
         self, ids: list[Hashable], new_ok: list[int]
@@ -830,8 +850,11 @@ class CraterEKF:
         return total_nis
 
     def _marginalise_stale(self, frame: int) -> list[Hashable]:
-        """Step 5 of :meth:`update`: marginalise craters not accepted for
-        ``marginalise_after_frames`` frames (none when it is ``None``); returns their ids."""
+        """Step 5 of :meth:`update`: marginalise the craters unseen for too long; their ids.
+
+        A crater goes when it has not been accepted for ``marginalise_after_frames`` update
+        frames; with ``None``, none does.
+        """
         after = self._config.marginalise_after_frames
         if after is None:
             return []
