@@ -129,5 +129,6 @@ def test_digest_includes_the_world_kind_and_keeps_old_digests():
     # A run folder written before the switch hashed the config without world.kind.
     old = syn.model_dump(mode="json", exclude_none=True)
     del old["world"]["kind"]
+    del old["match"]  # a [match] at its defaults is not hashed either (issue 17)
     legacy = hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()
     assert syn.digest() == legacy

@@ -16,6 +16,11 @@ the real world carries the catalogs' real errors.
 Run folders written before the world switch hold no ``world.kind``; they were synthetic, and
 :meth:`ScenarioConfig.digest` leaves ``kind = "synthetic"`` out so that their digests still
 match (``load_config(..., missing_world_kind="synthetic")`` reads them).
+
+``[match]`` (:class:`MatchSection`) holds the crater matcher's non-noise settings (gates,
+RANSAC, prediction margins; :class:`lunanet.match.MatchConfig`); its noise figures come from
+``[filter]``. A ``[match]`` left at its defaults is left out of :meth:`ScenarioConfig.digest`
+and of the saved TOML, so configs that do not set it keep their digests and files.
 """
 
 from __future__ import annotations
@@ -33,12 +38,14 @@ from lunanet.detect.registry import DETECTOR_NAMES  # the one list of detector n
 from lunanet.errors import ConfigError
 
 if TYPE_CHECKING:
+    from lunanet.match import MatchConfig
     from lunanet.nav.noise import CatalogErrorModel
 
 __all__ = [
     "CameraConfig",
     "CatalogErrorConfig",
     "FilterConfig",
+    "MatchSection",
     "OrbitConfig",
     "ScenarioConfig",
     "SourceErrorConfig",
@@ -195,6 +202,66 @@ class FilterConfig(_Model):
         return None
 
 
+def _finite(**kw):
+    """A ``Field`` that refuses NaN and infinities (TOML has ``nan`` and ``inf`` literals)."""
+    return Field(allow_inf_nan=False, **kw)
+
+
+class MatchSection(_Model):
+    """The crater matcher's settings other than its noise figures (``[match]``).
+
+    Mirrors :class:`lunanet.match.MatchConfig` (see it for each field's meaning and unit),
+    with its defaults and its checks, less ``detection_sigma_px`` and ``catalog_sigma_m``:
+    those come from ``[filter]`` (``pixel_sigma_px``, ``feature_sigma_m``), the one source of
+    every noise figure of the navigator. :meth:`match_config` builds the MatchConfig.
+    """
+
+    diameter_sigma_frac: float = _finite(default=0.10, gt=0.0)
+    diameter_sigma_px: float = _finite(default=1.0, gt=0.0)
+    diameter_weight: float = _finite(default=1.0, gt=0.0)
+    gate_chi2: float = _finite(default=16.27, gt=0.0)
+    vote_chi2: float = _finite(default=13.82, gt=0.0)
+    single_gate_chi2: float = _finite(default=11.34, gt=0.0)
+    single_max_sigma_px: float = _finite(default=2.0, gt=0.0)
+    diameter_gate_sigma: float = _finite(default=3.0, gt=0.0)
+    margin_sigma: float = _finite(default=3.0, ge=0.0)
+    edge_margin_px: float = _finite(default=2.0, ge=0.0)
+    min_diameter_px: float = _finite(default=4.0, ge=0.0)
+    min_ransac_pairs: int = Field(4, ge=3, strict=True)
+    min_inliers: int = Field(3, ge=3, strict=True)
+    ransac_threshold_sigma: float = _finite(default=3.0, gt=0.0)
+    ransac_max_trials: int = Field(200, ge=1, strict=True)
+    max_affine_distortion: float = _finite(default=0.03, ge=0.0)
+    allow_single: bool = Field(True, strict=True)
+    ignore_outside_image: bool = Field(True, strict=True)
+    max_candidates: int = Field(300, ge=1, strict=True)
+
+    @model_validator(mode="after")
+    def _valid_match_config(self) -> MatchSection:
+        # MatchConfig's own checks, so that the two can never disagree.
+        try:
+            self.match_config()
+        except ConfigError as exc:
+            raise ValueError(str(exc)) from None
+        return self
+
+    def match_config(self, detection_sigma_px: float = 1.0,
+                     catalog_sigma_m: float = 100.0) -> MatchConfig:
+        """The :class:`lunanet.match.MatchConfig` of these settings and the given noises.
+
+        Parameters
+        ----------
+        detection_sigma_px : float
+            A detected centre's error per image axis (px); ``[filter] pixel_sigma_px``.
+        catalog_sigma_m : float
+            A catalog landmark's horizontal error (m); ``[filter] feature_sigma_m``.
+        """
+        from lunanet.match import MatchConfig  # lazy: lunanet.sim imports lightly
+
+        return MatchConfig(detection_sigma_px=detection_sigma_px,
+                           catalog_sigma_m=catalog_sigma_m, **self.model_dump())
+
+
 class ScenarioConfig(_Model):
     """Everything a trial or a Monte Carlo run needs; see the module docstring for defaults."""
 
@@ -215,6 +282,7 @@ class ScenarioConfig(_Model):
     sun: SunConfig = SunConfig()
     world: WorldConfig = WorldConfig()
     filter: FilterConfig = FilterConfig()
+    match: MatchSection = MatchSection()
 
     @field_validator("world", mode="before")
     @classmethod
@@ -265,16 +333,28 @@ class ScenarioConfig(_Model):
 
         The world kind is part of it, so a resumed run never mixes worlds; ``kind =
         "synthetic"`` is left out of the hashed text, so that runs made before the world switch
-        (all synthetic) keep their digests.
+        (all synthetic) keep their digests. Likewise ``[match]`` holds only its settings that
+        differ from the defaults, and is left out when none does (configs made before it).
         """
-        data = self.model_dump(mode="json", exclude_none=True)
+        data = self._dump()
         if data["world"].get("kind") == "synthetic":
             del data["world"]["kind"]
+        match = self.match.model_dump(mode="json", exclude_defaults=True)
+        if match:
+            data["match"] = match
         blob = json.dumps(data, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()
 
+    def _dump(self) -> dict:
+        """The JSON-able settings, less ``None`` values and a ``[match]`` at its defaults."""
+        data = self.model_dump(mode="json", exclude_none=True)
+        if self.match == MatchSection():
+            del data["match"]
+        return data
+
     def to_toml(self) -> str:
-        return tomli_w.dumps(self.model_dump(mode="json", exclude_none=True))
+        """The TOML text of the configuration (``[match]`` only when it is not the default)."""
+        return tomli_w.dumps(self._dump())
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(self.to_toml())

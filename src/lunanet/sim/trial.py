@@ -45,7 +45,6 @@ from lunanet.catalog.catalog import catalog_on_dem
 from lunanet.coverage import footprint_margin_deg, world_coverage, world_info
 from lunanet.detect.registry import get_detector, run_detector
 from lunanet.errors import ConfigError, GeometryError
-from lunanet.match import MatchConfig
 from lunanet.nav.bounds import crater_pcrb
 from lunanet.nav.ekf import EKFConfig, feature_prior_covariance
 from lunanet.nav.navigator import Navigator, NavigatorConfig
@@ -223,7 +222,8 @@ class TrajectorySetup:
     def navigator_config(self, detector: str | None = None) -> NavigatorConfig:
         """The navigator settings of ``detector`` in this trial: every noise figure from
         ``config.filter`` (:class:`lunanet.sim.scenario.FilterConfig`), the landmark error
-        model by detector and world (:meth:`FilterConfig.catalog_error_model`)."""
+        model by detector and world (:meth:`FilterConfig.catalog_error_model`), the matcher's
+        other settings from ``config.match`` (:class:`lunanet.sim.scenario.MatchSection`)."""
         f = self.config.filter
         return NavigatorConfig(
             ekf=EKFConfig(
@@ -232,8 +232,8 @@ class TrajectorySetup:
                 feature_sigma_horizontal_m=f.feature_sigma_m,
                 feature_sigma_vertical_m=f.feature_sigma_m,
             ),
-            match=MatchConfig(detection_sigma_px=f.pixel_sigma_px,
-                              catalog_sigma_m=f.feature_sigma_m),
+            match=self.config.match.match_config(detection_sigma_px=f.pixel_sigma_px,
+                                                 catalog_sigma_m=f.feature_sigma_m),
             init_position_sigma_m=f.init_position_sigma_m,
             init_velocity_sigma_m_s=f.init_velocity_sigma_m_s,
             catalog_error=f.catalog_error_model(detector, self.world_kind),
