@@ -74,6 +74,7 @@ def test_digest_of_a_config_without_a_model_is_unchanged():
     data = cfg.model_dump(mode="json", exclude_none=True)
     assert "catalog_error" not in data["filter"]
     del data["world"]["kind"]
+    del data["match"]  # a [match] at its defaults is not hashed either
     assert cfg.digest() == hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
 
 

@@ -238,7 +238,11 @@ class MatchSection(_Model):
 
     @model_validator(mode="after")
     def _valid_match_config(self) -> MatchSection:
-        # MatchConfig's own checks, so that the two can never disagree.
+        # MatchConfig's own checks, so that the two can never disagree (skipped for the
+        # defaults, which are MatchConfig's: importing lunanet.match here would make every
+        # import of lunanet.sim heavy).
+        if not self.model_fields_set:
+            return self
         try:
             self.match_config()
         except ConfigError as exc:
