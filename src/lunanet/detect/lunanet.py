@@ -285,6 +285,8 @@ class LunaNetDetector:
         dtype: str = "auto",
     ) -> None:
         self.model, self.info = load_weights(weights, expected_sha256=expected_sha256)
+        # Hashed now, not when asked: the file may be overwritten while this detector lives.
+        self._weights_sha256 = sha256_file(self.info["path"])
         base = postprocess or PostprocessConfig()
         stored = self.info["postprocess"].get("threshold")
         if threshold is None and postprocess is None and stored is not None:
@@ -315,6 +317,36 @@ class LunaNetDetector:
     @property
     def threshold(self) -> float:
         return self.postprocess.threshold
+
+    @property
+    def weights_path(self) -> Path:
+        """The weights file this detector loaded."""
+        return Path(self.info["path"])
+
+    def fingerprint(self) -> str:
+        """SHA-256 (hex) of everything this detector's output depends on.
+
+        Covers the SHA-256 of the weights file's bytes (network, stored threshold and
+        post-processing), the effective post-processing settings (threshold included), the
+        tiling and the arithmetic (``dtype``: bfloat16 and float32 differ in the last bits).
+        Two detectors with the same fingerprint give the same detections.
+        """
+        if getattr(self, "_fingerprint", None) is None:
+            payload = {
+                "detector": self.name,
+                "weights_sha256": self._weights_sha256,
+                "postprocess": self.postprocess.to_dict(),
+                "tile_px": self.tile_px,
+                "overlap_px": self.overlap_px,
+                "dtype": self.dtype,
+            }
+            text = json.dumps(payload, sort_keys=True, default=str).encode()
+            self._fingerprint = hashlib.sha256(text).hexdigest()
+        return self._fingerprint
+
+    def inputs_mtime(self) -> float:
+        """Last modification time of the weights file (POSIX s): when its model last changed."""
+        return self.weights_path.stat().st_mtime
 
     def __repr__(self) -> str:
         return (f"LunaNetDetector(weights={self.info['path']!r}, width="

@@ -20,7 +20,9 @@ on first use only (torch is imported only when ``"lunanet"`` is built).
 
 from __future__ import annotations
 
+import hashlib
 import importlib
+import json
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -30,7 +32,8 @@ from lunanet.errors import ConfigError
 if TYPE_CHECKING:  # pragma: no cover - annotations only: importing the registry stays light
     from lunanet.camera import Ellipse
 
-__all__ = ["DETECTOR_NAMES", "get_detector", "reads_truth", "run_detector", "uses_sun"]
+__all__ = ["DETECTOR_NAMES", "detector_fingerprint", "detector_inputs_mtime", "get_detector",
+           "reads_truth", "run_detector", "uses_sun"]
 
 # name -> (module, class): the factory of each detector, imported when first built.
 _FACTORIES: dict[str, tuple[str, str]] = {
@@ -66,6 +69,50 @@ def get_detector(name: str, **kwargs: Any) -> Any:
         raise ConfigError(f"unknown detector {name!r}; accepted: {', '.join(DETECTOR_NAMES)}")
     module, cls = _FACTORIES[key]
     return getattr(importlib.import_module(module), cls)(**kwargs)
+
+
+def _plain(value: Any) -> Any:
+    """JSON data of a detector attribute (pydantic models, dataclasses, numpy, tuples)."""
+    if hasattr(value, "model_dump"):
+        return _plain(value.model_dump(mode="json"))
+    if hasattr(value, "__dataclass_fields__"):
+        from dataclasses import asdict
+
+        return _plain(asdict(value))
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic | np.ndarray):
+        return _plain(value.tolist())
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    return repr(value)
+
+
+def detector_fingerprint(detector: Any) -> str:
+    """SHA-256 (hex) of everything a detector's output depends on.
+
+    The detector's own ``fingerprint()`` when it has one (LunaNet: the weights file's SHA-256
+    and its post-processing settings); otherwise its class and its public attributes
+    (trinary: its parameter set and seed; truth: its noise model and seed). Two detectors with
+    the same fingerprint give the same detections.
+    """
+    own = getattr(detector, "fingerprint", None)
+    if callable(own):
+        return str(own())
+    attrs = {k: _plain(v) for k, v in sorted(vars(detector).items()) if not k.startswith("_")}
+    payload = {"detector": str(getattr(detector, "name", type(detector).__name__)),
+               "class": f"{type(detector).__module__}.{type(detector).__qualname__}",
+               "attrs": attrs}
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+
+def detector_inputs_mtime(detector: Any) -> float | None:
+    """When the files a detector loads last changed (POSIX s), or None for a detector that
+    loads none (its settings are in the code)."""
+    own = getattr(detector, "inputs_mtime", None)
+    return float(own()) if callable(own) else None
 
 
 def uses_sun(detector: Any) -> bool:

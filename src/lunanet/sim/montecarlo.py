@@ -9,7 +9,10 @@ system is needed for a dask cluster and an interruption loses only the trials in
 
 The result of a run is read back from the run folder, sorted by ``(detector, brightness,
 seed)``: it is the same for any number of workers, any completion order, any scheduler, and
-for a run interrupted and resumed any number of times.
+for a run interrupted and resumed any number of times. Every trial records the fingerprint of
+the detector that made it (:func:`detector_fingerprints`); resuming a folder whose trials were
+made by another detector model (e.g. after ``lunanet train --export`` replaced the weights) is
+refused with a :class:`ConfigError`, never mixed.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ __all__ = [
     "TrialFn",
     "default_workers",
     "demo_config",
+    "detector_fingerprints",
     "group_from_trial_fn",
     "run_montecarlo",
 ]
@@ -80,6 +84,27 @@ class _TrialGroup:
 
     def __call__(self, config, seed, detectors, brightness_levels) -> list[TrialResult]:
         return [self.trial_fn(config, d, b, seed) for d in detectors for b in brightness_levels]
+
+
+def detector_fingerprints(config: ScenarioConfig
+                          ) -> tuple[dict[str, str], dict[str, float | None]]:
+    """Fingerprint and input-file time of every detector of a run, as the trials build them.
+
+    Returns
+    -------
+    fingerprints
+        Detector name -> :func:`lunanet.detect.registry.detector_fingerprint` of
+        :func:`lunanet.sim.trial.make_detector` (LunaNet: SHA-256 of the weights file it loads
+        and its threshold / post-processing settings; trinary and truth: their parameters).
+    changed_at
+        Detector name -> mtime of its input files (POSIX s; None: it loads none).
+    """
+    from lunanet.detect.registry import detector_fingerprint, detector_inputs_mtime
+    from lunanet.sim.trial import make_detector
+
+    dets = {name: make_detector(name) for name in config.detectors}
+    return ({n: detector_fingerprint(d) for n, d in dets.items()},
+            {n: detector_inputs_mtime(d) for n, d in dets.items()})
 
 
 def _default_group_fn() -> GroupFn:
@@ -167,6 +192,7 @@ def run_montecarlo(
     scheduler: Any = None,
     trial_fn: TrialFn | None = None,
     group_fn: GroupFn | None = None,
+    fingerprints: dict[str, str] | None = None,
     progress: bool = True,
 ) -> MonteCarloRun:
     """Run (or resume) every trial of ``config`` and save it in ``out_dir``.
@@ -189,6 +215,11 @@ def run_montecarlo(
         What computes the trials (at most one of the two): ``trial_fn(config, detector,
         brightness, seed)`` or ``group_fn(config, seed, detectors, brightness_levels)``. Both
         must be pure. Default: ``lunanet.sim.trial.run_trajectory_group`` (or ``run_trial``).
+    fingerprints
+        Detector name -> fingerprint of what computes its trials, recorded with each trial and
+        checked on resume. Default: with the default trial function,
+        :func:`detector_fingerprints` (the registry's detectors); with ``trial_fn`` or
+        ``group_fn``, none (nothing recorded or checked: the caller vouches for them).
     progress
         Show a progress bar over trials (tqdm, on stderr).
 
@@ -201,8 +232,8 @@ def run_montecarlo(
     Raises
     ------
     ConfigError
-        ``out_dir`` holds a run of another config, ``workers < 1``, or the scheduler cannot be
-        reached.
+        ``out_dir`` holds a run of another config or trials of another detector model (other
+        weights or settings), ``workers < 1``, or the scheduler cannot be reached.
     KeyboardInterrupt
         Passed on; trials finished before it are saved and a new call resumes after them.
     """
@@ -211,7 +242,10 @@ def run_montecarlo(
     if int(workers) < 1:
         raise ConfigError(f"workers must be at least 1; got {workers}")
     start = time.perf_counter()
-    store = RunStore(out_dir, config)
+    changed_at: dict[str, float | None] = {}
+    if fingerprints is None and trial_fn is None and group_fn is None:
+        fingerprints, changed_at = detector_fingerprints(config)
+    store = RunStore(out_dir, config, fingerprints=fingerprints, changed_at=changed_at)
     done, damaged = store.scan()
     for key, reason in damaged.items():
         log.warning("trial %s is damaged (%s); running it again", key, reason)

@@ -5,7 +5,17 @@ Layout of a run folder ``DIR``::
     DIR/config.toml            the ScenarioConfig of the run, first line "# digest: <sha256>"
     DIR/trials/<stem>.npz      the per-frame arrays of one trial (TrialResult.ARRAY_FIELDS)
     DIR/trials/<stem>.json     its scalars, the SHA-256 of the .npz bytes, the config digest,
-                               and a checksum over the JSON content itself
+                               the fingerprint of the detector that made it, and a checksum
+                               over the JSON content itself
+
+The config digest covers the scenario; the detector fingerprint
+(:func:`lunanet.detect.registry.detector_fingerprint`: for LunaNet the weights file's SHA-256
+and its post-processing settings) covers what the scenario does not name. A store opened with
+``fingerprints`` refuses a folder holding trials of another detector model
+(:meth:`RunStore.scan` raises :class:`ConfigError`): one run never mixes two models. Trial
+records written before fingerprints were recorded carry none; they are accepted unless the
+detector's input files (the weights) changed after the record was written, which is then
+refused the same way.
 
 A trial is *finished* when its JSON exists and verifies: the JSON parses, its own checksum
 matches, its key and config digest are the run's, the .npz exists with the recorded SHA-256 and
@@ -21,7 +31,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -136,6 +146,15 @@ class RunStore:
         configuration (same :meth:`ScenarioConfig.digest`), otherwise :class:`ConfigError` is
         raised and nothing is written: two configurations are never mixed in one folder.
         When it does not exist it is written (atomically).
+    fingerprints
+        Detector name -> fingerprint of the detector this run uses
+        (:func:`lunanet.detect.registry.detector_fingerprint`). Written into every trial saved
+        and checked against every trial found by :meth:`scan`. None (for reports, or trial
+        functions that are not the registry's detectors): nothing is recorded or checked.
+    changed_at
+        Detector name -> when its input files last changed (POSIX s, e.g. the weights file's
+        mtime). A trial record without a fingerprint (written before they were recorded) is
+        accepted for a detector that is not in it, or was written after that time.
 
     Raises
     ------
@@ -143,9 +162,15 @@ class RunStore:
         The folder holds a run of another configuration, or its ``config.toml`` is unreadable.
     """
 
-    def __init__(self, out_dir: str | Path, config: ScenarioConfig) -> None:
+    def __init__(self, out_dir: str | Path, config: ScenarioConfig, *,
+                 fingerprints: Mapping[str, str] | None = None,
+                 changed_at: Mapping[str, float | None] | None = None) -> None:
         self.out_dir = Path(out_dir)
         self.config = config
+        self.fingerprints = None if fingerprints is None else \
+            {str(k): str(v) for k, v in fingerprints.items()}
+        self.changed_at = {str(k): float(v) for k, v in (changed_at or {}).items()
+                           if v is not None}
         self.digest = config.digest()
         self.trials_dir = self.out_dir / "trials"
         existing = self.read_config(self.out_dir)
@@ -253,6 +278,7 @@ class RunStore:
             "format": FORMAT_VERSION,
             "key": {"detector": key[0], "brightness": key[1], "seed": key[2]},
             "config_digest": self.digest,
+            "detector_fingerprint": (self.fingerprints or {}).get(key[0]),
             "arrays_file": npz_path.name,
             "arrays_sha256": _sha256(npz_bytes),
             "scalars": scalars,
@@ -273,6 +299,10 @@ class RunStore:
         ValueError
             The files exist but fail verification (truncated, corrupted, another run's).
         """
+        return self._load(key)[0]
+
+    def _load(self, key: TrialKey) -> tuple[TrialResult, dict[str, Any]]:
+        """:meth:`load`, with the verified JSON record."""
         json_path, npz_path = self.paths(key)
         if not json_path.is_file():
             raise FileNotFoundError(json_path)
@@ -304,7 +334,22 @@ class RunStore:
         except (KeyError, ValueError, OSError) as exc:
             raise ValueError(f"{npz_path.name}: unreadable arrays ({exc})") from None
         scalars = dict(record["scalars"])
-        return TrialResult(**scalars, **arrays)
+        return TrialResult(**scalars, **arrays), record
+
+    def _fingerprint_problem(self, key: TrialKey, recorded: Any, json_path: Path) -> str | None:
+        """Why a verified trial was made by another detector model than this run's, or None."""
+        if self.fingerprints is None or key[0] not in self.fingerprints:
+            return None
+        want = self.fingerprints[key[0]]
+        if recorded is None:
+            changed = self.changed_at.get(key[0])
+            if changed is not None and json_path.stat().st_mtime < changed:
+                return "its input files (weights) changed after trials written without a " \
+                       "detector fingerprint"
+            return None
+        if recorded != want:
+            return f"fingerprint {str(recorded)[:12]}... of its trials, {want[:12]}... now"
+        return None
 
     def scan(self) -> tuple[dict[TrialKey, TrialResult], dict[TrialKey, str]]:
         """Finished trials and damaged ones.
@@ -316,17 +361,38 @@ class RunStore:
         damaged
             Keys whose files exist but fail verification, with the reason. Trials with no
             files at all are in neither mapping.
+
+        Raises
+        ------
+        ConfigError
+            The store has ``fingerprints`` and some verified trials were made by another
+            detector model (the message names the detectors): nothing is removed.
         """
         done: dict[TrialKey, TrialResult] = {}
         damaged: dict[TrialKey, str] = {}
+        changed: dict[str, tuple[int, str]] = {}
         for key in self.keys():
             json_path, npz_path = self.paths(key)
             if not json_path.exists():
                 continue
             try:
-                done[key] = self.load(key)
+                done[key], record = self._load(key)
             except (ValueError, OSError, TypeError) as exc:
                 damaged[key] = str(exc)
+                continue
+            problem = self._fingerprint_problem(key, record.get("detector_fingerprint"),
+                                                json_path)
+            if problem is not None:
+                n, first = changed.get(key[0], (0, problem))
+                changed[key[0]] = (n + 1, first)
+        if changed:
+            what = "; ".join(f"detector {d!r} changed since {n} of its trials were made ({why})"
+                             for d, (n, why) in sorted(changed.items()))
+            raise ConfigError(
+                f"{self.out_dir}: {what}; one run never mixes two detector models (new weights, "
+                f"threshold or settings): use another --out folder, or delete {self.out_dir} "
+                "to start over"
+            )
         return done, damaged
 
     def discard(self, key: TrialKey) -> None:
