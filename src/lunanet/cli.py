@@ -10,6 +10,7 @@ an input, a link, a folder or a device.
 from __future__ import annotations
 
 import os
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -17,7 +18,7 @@ from typing import Any
 import typer
 
 import lunanet
-from lunanet.errors import LunaNetError
+from lunanet.errors import ConfigError, LunaNetError
 
 app = typer.Typer(
     name="lunanet",
@@ -461,16 +462,46 @@ def _world_rows(info: dict[str, Any]) -> list[tuple[str, Any]]:
     return rows
 
 
-def _montecarlo_and_report(cfg: Any, out: Path, workers: int | None, scheduler: str | None,
+_SCHEDULER_RE = re.compile(r"^(?:(?:tcp|tls)://)?(?P<host>[A-Za-z0-9](?:[A-Za-z0-9.-]*[A-Za-z0-9])?"
+                           r"|\[[0-9A-Fa-f:.]+\]):(?P<port>[0-9]{1,5})$")
+
+
+def _scheduler_address(scheduler: str | None) -> str | None:
+    """The ``--scheduler`` value, checked: ``tcp://host:port``, ``tls://host:port`` or
+    ``host:port`` (port 1-65535); anything else fails at once instead of after dask's
+    connection timeout."""
+    if scheduler is None:
+        return None
+    m = _SCHEDULER_RE.match(scheduler.strip())
+    if m is None or not 1 <= int(m["port"]) <= 65535:
+        raise ConfigError(f"--scheduler takes a dask scheduler address tcp://host:port or "
+                          f"host:port (port 1-65535); got {scheduler!r}")
+    return scheduler.strip()
+
+
+def _worker_count(workers: int | None) -> int:
+    """The ``--workers`` value, checked: >= 1; not given: one per core
+    (:func:`lunanet.sim.montecarlo.default_workers`). 0 is refused, not read as the default."""
+    from lunanet.sim.montecarlo import default_workers
+
+    if workers is None:
+        return default_workers()
+    if workers < 1:
+        raise ConfigError(f"--workers takes a number of processes >= 1 (leave it out for one "
+                          f"per core); got {workers}")
+    return workers
+
+
+def _montecarlo_and_report(cfg: Any, out: Path, workers: int, scheduler: str | None,
                            json_path: Path | None, quiet: bool) -> None:
     from lunanet.report import write_report
-    from lunanet.sim.montecarlo import default_workers, run_montecarlo
+    from lunanet.sim.montecarlo import run_montecarlo
     from lunanet.sim.trial import trial_world_info
 
     world = trial_world_info(cfg)  # finds the DEM (or says where it looked) before any trial
     try:
-        run = run_montecarlo(cfg, out, workers=workers or default_workers(),
-                             scheduler=scheduler, progress=not quiet)
+        run = run_montecarlo(cfg, out, workers=workers, scheduler=scheduler,
+                             progress=not quiet)
     except KeyboardInterrupt:
         typer.echo(f"the finished trials are saved in {out}; run the same command again to "
                    "resume", err=True)
@@ -506,10 +537,11 @@ def montecarlo_cmd(
     other_brightness_trajectories: int | None = typer.Option(
         None, "--other-brightness-trajectories",
         help="Fly levels other than 1.0 only on the first N trajectories (paper: 20)."),
-    workers: int | None = typer.Option(None, "--workers", help="Local worker processes "
-                                       "(default: one per core; 1: in this process)."),
+    workers: int | None = typer.Option(None, "--workers", help="Local worker processes, "
+                                       ">= 1 (default: one per core; 1: in this process)."),
     scheduler: str | None = typer.Option(None, "--scheduler", help="dask.distributed scheduler "
-                                         "address (tcp://host:8786): run the trials there."),
+                                         "address (tcp://host:port or host:port): run the "
+                                         "trials there."),
     world: str | None = typer.Option(None, "--world", help="real (GLD100 terrain, ground "
                                      "tracks kept on the DEM) or synthetic; default: the "
                                      "config's world, else real."),
@@ -520,6 +552,8 @@ def montecarlo_cmd(
     """The paper's experiment: every detector x brightness on the same trajectories."""
     from lunanet.sim.scenario import load_config
 
+    workers = _worker_count(workers)
+    scheduler = _scheduler_address(scheduler)
     preflight({"--json": json_path}, dirs={"--out": out}, inputs=(config, *_dem_files(dem_dir)))
 
     cfg = load_config(config, trajectories=trajectories, frames=frames,
@@ -533,7 +567,7 @@ def montecarlo_cmd(
 @app.command("demo")
 def demo_cmd(
     out: Path = typer.Option(Path("lunanet-demo"), "--out", help="Run folder of the demo."),
-    workers: int | None = typer.Option(None, "--workers", help="Local worker processes "
+    workers: int | None = typer.Option(None, "--workers", help="Local worker processes, >= 1 "
                                        "(default: one per core)."),
     world: str = typer.Option("real", "--world", help="real (default: GLD100 terrain; with no "
                               "DEM set up, the region shipped in the package) or synthetic."),
@@ -545,6 +579,7 @@ def demo_cmd(
     from lunanet.sim.montecarlo import demo_config
     from lunanet.sim.trial import trial_world_info
 
+    workers = _worker_count(workers)
     preflight({"--json": json_path}, dirs={"--out": out}, inputs=_dem_files(dem_dir))
     cfg = demo_config(world=_world_kind(world), dem_dir=dem_dir)
     if not quiet:

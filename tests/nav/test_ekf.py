@@ -527,8 +527,8 @@ def test_crater_behind_the_camera_is_rejected_not_fused():
     scn = make_scenario(18, n_frames=1)
     ekf = CraterEKF(scn.velocity[0], scn.position[0], perturbed_p0(), CAM)
     behind = 2.0 * scn.position[0]
-    rep = ekf.update(scn.attitude[0], [CraterObservation("far side", [10.0, 10.0], behind)])
-    assert rep.rejected_ids == ("far side",) and rep.innovations[0].reason == "behind camera"
+    rep = ekf.update(scn.attitude[0], [CraterObservation(999_999, [10.0, 10.0], behind)])
+    assert rep.rejected_ids == (999_999,) and rep.innovations[0].reason == "behind camera"
     assert ekf.n_features == 0 and rep.nis == 0.0
 
 

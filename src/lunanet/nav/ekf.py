@@ -112,6 +112,7 @@ __all__ = [
     "CraterObservation",
     "EKFConfig",
     "UpdateReport",
+    "canonical_crater_id",
     "chi2_2dof_quantile",
     "feature_prior_covariance",
     "measurement_model",
@@ -211,8 +212,9 @@ class CraterObservation:
 
     Parameters
     ----------
-    catalog_id : hashable
-        Identity of the catalog crater (the matcher's ``catalog_id``).
+    catalog_id : int
+        Identity of the catalog crater (the matcher's ``catalog_id``); an int, a numpy integer
+        or a digit string, stored as an int (:func:`canonical_crater_id`).
     pixel_xy : array_like, shape (2,)
         Detected crater centre in the image (px; x right, y down, pixel centres at integers).
     catalog_position_m : array_like, shape (3,)
@@ -228,10 +230,7 @@ class CraterObservation:
     covariance_m2: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        try:
-            hash(self.catalog_id)
-        except TypeError as exc:
-            raise GeometryError(f"catalog_id must be hashable; got {self.catalog_id!r}") from exc
+        object.__setattr__(self, "catalog_id", canonical_crater_id(self.catalog_id))
         object.__setattr__(self, "pixel_xy", _vec(self.pixel_xy, 2, "pixel_xy"))
         pos = _vec(self.catalog_position_m, 3, "catalog_position_m")
         if np.linalg.norm(pos) == 0:
@@ -563,8 +562,8 @@ class CraterEKF:
         return self._last_report
 
     def has_feature(self, catalog_id: Hashable) -> bool:
-        """Whether the crater ``catalog_id`` is in the state."""
-        return catalog_id in self._index
+        """Whether the crater ``catalog_id`` (see :func:`canonical_crater_id`) is in the state."""
+        return canonical_crater_id(catalog_id) in self._index
 
     def feature_position(self, catalog_id: Hashable) -> np.ndarray:
         """Estimated MCMF position (m) of a tracked crater."""
@@ -905,7 +904,8 @@ class CraterEKF:
 
         Unknown ids are ignored.
         """
-        drop = {self._index[c] for c in catalog_ids if c in self._index}
+        wanted = {canonical_crater_id(c) for c in catalog_ids}
+        drop = {self._index[c] for c in wanted if c in self._index}
         if not drop:
             return
         keep = [k for k in range(len(self._ids)) if k not in drop]
@@ -928,7 +928,7 @@ class CraterEKF:
 
     def _feature(self, catalog_id: Hashable) -> int:
         try:
-            return self._index[catalog_id]
+            return self._index[canonical_crater_id(catalog_id)]
         except KeyError:
             raise GeometryError(f"crater {catalog_id!r} is not in the filter state") from None
 
@@ -1017,6 +1017,21 @@ class CraterEKF:
 # --------------------------------------------------------------------------------------------
 
 
+def canonical_crater_id(value: Any) -> int:
+    """The one type of a crater id inside the filter: a Python ``int``.
+
+    Accepted: ``int``, numpy integers and strings of decimal digits (``"11362"``), so that the
+    same crater given as ``np.int64(11362)`` and as ``"11362"`` is one state entry, not two.
+    Anything else (``bool``, float, other strings, ``None``) raises :class:`GeometryError`.
+    """
+    if _is_int(value):
+        return int(value)
+    if isinstance(value, str) and value.strip().isdecimal() and value.strip().isascii():
+        return int(value.strip())
+    raise GeometryError(f"catalog_id must be a whole number (int, numpy integer or a string of "
+                        f"digits); got {value!r} ({type(value).__name__})")
+
+
 def _is_int(v: Any) -> bool:
     return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
 
@@ -1071,7 +1086,7 @@ def _parse_observations(
     covs: list[np.ndarray | None] = []
     for o in observations:
         if isinstance(o, CraterObservation):
-            ids.append(o.catalog_id)
+            ids.append(o.catalog_id)  # made canonical by CraterObservation
             pix.append(o.pixel_xy)
             cat.append(o.catalog_position_m)
             covs.append(o.covariance_m2)
@@ -1085,7 +1100,7 @@ def _parse_observations(
                 "an observation must be a CraterObservation or a tuple (catalog_id, pixel_xy, "
                 f"catalog_position_m[, covariance_m2]); got {o!r}"
             )
-        ids.append(items[0])
+        ids.append(canonical_crater_id(items[0]))
         pix.append(items[1])
         cat.append(items[2])
         cov = items[3] if len(items) == 4 else None

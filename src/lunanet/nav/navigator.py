@@ -17,7 +17,7 @@ import numpy as np
 from lunanet.camera import Camera, Ellipse, Pose, project_points
 from lunanet.catalog import CraterCatalog
 from lunanet.detect.base import Detector
-from lunanet.errors import ConfigError, GeometryError
+from lunanet.errors import ConfigError, GeometryError, ImageError
 from lunanet.match import Match, MatchConfig, MatchResult, match_craters
 from lunanet.nav.ekf import (
     CraterEKF,
@@ -28,7 +28,14 @@ from lunanet.nav.ekf import (
 )
 from lunanet.nav.noise import CatalogErrorModel
 
-__all__ = ["NavEstimate", "Navigator", "NavigatorConfig"]
+__all__ = ["MAX_DT_S", "NavEstimate", "Navigator", "NavigatorConfig"]
+
+MAX_DT_S = 60.0
+"""Longest propagation step accepted by :meth:`Navigator.predict`, s. The filter holds the
+measured acceleration constant over the step; in 60 s at 100 km the direction of gravity turns
+by ~3 degrees (orbital period ~7,100 s) and the model's error grows quadratically beyond
+(the scenario's ``dt_s`` has the same bound, :data:`lunanet.sim.scenario.MAX_DT_S`). Cover a
+longer gap with several ``predict`` calls fed the accelerations measured along it."""
 
 
 @dataclass(frozen=True)
@@ -188,10 +195,23 @@ class Navigator:
         """Index of the last processed frame (-1 before the first ``step``)."""
         return self._frame
 
+    def _check_image_shape(self, image: np.ndarray) -> None:
+        """Refuse an image whose size is not the camera's: the rims would be matched against
+        a projection of the wrong geometry (other dtype/content problems: the detector's)."""
+        shape = np.shape(image)
+        want = (int(self.camera.height), int(self.camera.width))
+        if len(shape) >= 2 and tuple(shape[:2]) != want:
+            raise ImageError(
+                f"image is {shape[1]}x{shape[0]} px (width x height) but the camera is "
+                f"{want[1]}x{want[0]}; pass images of the camera's size (or a Camera of "
+                "the images' size)")
+
     def predict(self, accel_m_s2: np.ndarray, dt: float) -> None:
-        """Propagate with the measured acceleration (MCMF, m/s^2) over ``dt`` seconds."""
-        if not (np.isfinite(dt) and dt >= 0):
-            raise GeometryError(f"dt must be a finite number of seconds >= 0; got {dt}")
+        """Propagate with the measured acceleration (MCMF, m/s^2) over ``dt`` seconds,
+        ``0 <= dt <=`` :data:`MAX_DT_S`."""
+        if not (np.isfinite(dt) and 0 <= dt <= MAX_DT_S):
+            raise GeometryError(f"dt must be a finite number of seconds in [0, {MAX_DT_S:g}]; "
+                                f"got {dt}")
         if dt > 0:
             self.ekf.predict(np.asarray(accel_m_s2, dtype=float), float(dt))
             self._t += float(dt)
@@ -211,13 +231,14 @@ class Navigator:
         Parameters
         ----------
         image : numpy.ndarray or None
-            Grayscale frame (uint8, uint16 or float in [0, 1]); may be None when
-            ``detections`` is given.
+            Grayscale frame (uint8, uint16 or float in [0, 1]) of the camera's size
+            (``camera.height`` x ``camera.width``; else :class:`ImageError`); may be None
+            when ``detections`` is given.
         accel : array_like, shape (3,)
             Measured total acceleration (MCMF, m/s^2) over the interval since the previous
             frame (ignored for the first frame, or when ``dt`` is 0).
         dt : float
-            Time since the previous frame, s.
+            Time since the previous frame, s, in ``[0, MAX_DT_S]``.
         attitude : array_like, shape (3, 3)
             Known MCMF -> camera rotation at this frame.
         detections : sequence of Ellipse, optional
@@ -233,6 +254,7 @@ class Navigator:
         if detections is None:
             if self.detector is None or image is None:
                 raise ConfigError("step needs an image and a detector, or detections")
+            self._check_image_shape(image)
             detections = self.detector.detect(image, **(detect_kwargs or {}))
         dets = tuple(detections)
         t1 = time.perf_counter()

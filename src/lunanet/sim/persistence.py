@@ -31,6 +31,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import tomllib
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -127,6 +128,24 @@ def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
     return out
 
 
+def _check_valid(config: ScenarioConfig) -> None:
+    """Refuse a config that would not read back from its own ``config.toml``.
+
+    A :class:`ScenarioConfig` made without validation (``model_construct``, ``model_copy``
+    with ``update``) could otherwise leave a ``config.toml`` that no later run can open, and
+    that refuses the corrected config as "a different config".
+    """
+    if not isinstance(config, ScenarioConfig):
+        raise ConfigError(f"config must be a ScenarioConfig; got {type(config).__name__}")
+    try:
+        again = ScenarioConfig.from_dict(tomllib.loads(config.to_toml()))
+    except (ValueError, TypeError) as exc:  # ConfigError is a ValueError
+        raise ConfigError(f"{exc}; nothing was written") from None
+    if again.digest() != config.digest():
+        raise ConfigError("the config does not survive its own TOML round trip (made without "
+                          "validation?); build it with load_config or ScenarioConfig.from_dict")
+
+
 def _config_differences(old: ScenarioConfig, new: ScenarioConfig) -> list[str]:
     a = _flatten(old.model_dump(mode="json"))
     b = _flatten(new.model_dump(mode="json"))
@@ -166,6 +185,7 @@ class RunStore:
                  fingerprints: Mapping[str, str] | None = None,
                  changed_at: Mapping[str, float | None] | None = None) -> None:
         self.out_dir = Path(out_dir)
+        _check_valid(config)  # before anything is read or written in the folder
         self.config = config
         self.fingerprints = None if fingerprints is None else \
             {str(k): str(v) for k, v in fingerprints.items()}

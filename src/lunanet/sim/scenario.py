@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import tomllib
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
@@ -50,6 +51,7 @@ __all__ = [
     "ScenarioConfig",
     "SourceErrorConfig",
     "SunConfig",
+    "MAX_DT_S",
     "WORLD_KINDS",
     "WorldConfig",
     "load_config",
@@ -57,17 +59,35 @@ __all__ = [
 
 WORLD_KINDS = ("real", "synthetic")
 
+MAX_DT_S = 60.0
+"""Longest accepted time between frames, s (``dt_s``; the navigator's own limit,
+:data:`lunanet.nav.navigator.MAX_DT_S`). Two reasons: the filter propagates with the
+acceleration measured over the interval held constant, and in 60 s at 100 km the direction of
+gravity turns by ~3 degrees (orbital period ~7,100 s), beyond which that model's error grows
+quadratically; and at the lowest default altitude (80 km, 70-degree camera: ~112 km footprint,
+~1.57 km/s ground speed) 60 s (~94 km) is about the most for consecutive frames to share ground,
+which the crater states of the filter need."""
+
 
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+def _finite(default=..., **kw):
+    """A ``Field`` that refuses NaN and infinities (TOML has ``nan`` and ``inf`` literals).
+
+    Every float field of the scenario uses it: an ``inf`` sigma would pass a ``gt=0`` bound
+    and fail only inside the first trial, a NaN would fail a bound with a misleading message.
+    """
+    return Field(default, allow_inf_nan=False, **kw)
+
+
 class OrbitConfig(_Model):
     """Random near-circular orbits; ground tracks stay within ``max_abs_lat_deg``."""
 
-    alt_km_min: float = Field(80.0, ge=10.0, le=5000.0)
-    alt_km_max: float = Field(120.0, ge=10.0, le=5000.0)
-    max_abs_lat_deg: float = Field(55.0, gt=0.0, le=90.0)
+    alt_km_min: float = _finite(80.0, ge=10.0, le=5000.0)
+    alt_km_max: float = _finite(120.0, ge=10.0, le=5000.0)
+    max_abs_lat_deg: float = _finite(55.0, gt=0.0, le=90.0)
 
     @model_validator(mode="after")
     def _ordered(self) -> OrbitConfig:
@@ -79,14 +99,14 @@ class OrbitConfig(_Model):
 class CameraConfig(_Model):
     width: int = Field(256, ge=16, le=8192)
     height: int = Field(256, ge=16, le=8192)
-    fov_deg: float = Field(70.0, gt=0.0, lt=179.0)
+    fov_deg: float = _finite(70.0, gt=0.0, lt=179.0)
 
 
 class SunConfig(_Model):
     """Sun elevation drawn uniformly in [min, max] degrees; azimuth uniform in [0, 360)."""
 
-    elevation_deg_min: float = Field(15.0, gt=0.0, le=90.0)
-    elevation_deg_max: float = Field(45.0, gt=0.0, le=90.0)
+    elevation_deg_min: float = _finite(15.0, gt=0.0, le=90.0)
+    elevation_deg_max: float = _finite(45.0, gt=0.0, le=90.0)
 
     @model_validator(mode="after")
     def _ordered(self) -> SunConfig:
@@ -107,16 +127,16 @@ class WorldConfig(_Model):
     kind: Literal["real", "synthetic"] = "real"
     dem_dir: str | None = None
     seed: int = Field(0, ge=0)
-    position_sigma_m: float = Field(100.0, ge=0.0)
-    diameter_sigma_frac: float = Field(0.05, ge=0.0, lt=0.5)
+    position_sigma_m: float = _finite(100.0, ge=0.0)
+    diameter_sigma_frac: float = _finite(0.05, ge=0.0, lt=0.5)
     background: bool = True
 
 
 class SourceErrorConfig(_Model):
     """Horizontal landmark error of one catalog source: ``sqrt(s0_m^2 + (k_radius R)^2)`` m."""
 
-    s0_m: float = Field(ge=0.0)
-    k_radius: float = Field(0.0, ge=0.0, lt=1.0)
+    s0_m: float = _finite(ge=0.0)
+    k_radius: float = _finite(0.0, ge=0.0, lt=1.0)
 
     @model_validator(mode="after")
     def _not_zero(self) -> SourceErrorConfig:
@@ -161,11 +181,11 @@ class FilterConfig(_Model):
       else (the truth detector, the synthetic world) the constant ``feature_sigma_m``.
     """
 
-    accel_sigma_m_s2: float = Field(0.1, gt=0.0)
-    pixel_sigma_px: float = Field(1.0, gt=0.0)
-    feature_sigma_m: float = Field(100.0, gt=0.0)
-    init_position_sigma_m: float = Field(1000.0, gt=0.0)
-    init_velocity_sigma_m_s: float = Field(1.0, gt=0.0)
+    accel_sigma_m_s2: float = _finite(0.1, gt=0.0)
+    pixel_sigma_px: float = _finite(1.0, gt=0.0)
+    feature_sigma_m: float = _finite(100.0, gt=0.0)
+    init_position_sigma_m: float = _finite(1000.0, gt=0.0)
+    init_velocity_sigma_m_s: float = _finite(1.0, gt=0.0)
     catalog_error: dict[str, CatalogErrorConfig] | None = None
 
     @field_validator("catalog_error", mode="before")
@@ -200,11 +220,6 @@ class FilterConfig(_Model):
         if world_kind == "real" and detector in MEASURED_REAL_CATALOG_ERROR:
             return MEASURED_REAL_CATALOG_ERROR[detector]
         return None
-
-
-def _finite(**kw):
-    """A ``Field`` that refuses NaN and infinities (TOML has ``nan`` and ``inf`` literals)."""
-    return Field(allow_inf_nan=False, **kw)
 
 
 class MatchSection(_Model):
@@ -267,10 +282,14 @@ class MatchSection(_Model):
 
 
 class ScenarioConfig(_Model):
-    """Everything a trial or a Monte Carlo run needs; see the module docstring for defaults."""
+    """Everything a trial or a Monte Carlo run needs; see the module docstring for defaults.
+
+    ``dt_s`` (time between frames, s) lies in ``(0, MAX_DT_S]`` (60 s; :data:`MAX_DT_S` says
+    why). Every float field refuses NaN and infinities.
+    """
 
     frames: int = Field(120, ge=2, le=100_000)
-    dt_s: float = Field(2.5, gt=0.0, le=600.0)
+    dt_s: float = _finite(2.5, gt=0.0, le=MAX_DT_S)
     trajectories: int = Field(4, ge=1, le=100_000)
     seed: int = Field(0, ge=0, description="Trajectory seeds are seed, seed+1, ...")
     detectors: tuple[str, ...] = ("lunanet", "trinary")
@@ -313,6 +332,8 @@ class ScenarioConfig(_Model):
     def _positive_brightness(cls, v: tuple[float, ...]) -> tuple[float, ...]:
         if not v:
             raise ValueError("at least one brightness level is needed")
+        if not all(math.isfinite(b) for b in v):
+            raise ValueError(f"must be a finite number in every level; got {list(v)}")
         if any(not (0.0 < b <= 10.0) for b in v):
             raise ValueError(f"brightness levels must be in (0, 10]; got {list(v)}")
         if len(set(v)) != len(v):
@@ -375,7 +396,12 @@ def _format_validation(exc: ValidationError) -> str:
     parts = []
     for err in exc.errors():
         loc = ".".join(str(p) for p in err["loc"]) or "config"
-        parts.append(f"{loc}: {err['msg']}")
+        if err["type"] == "finite_number":
+            parts.append(f"{loc} must be a finite number; got {err['input']!r}")
+        elif err["msg"].startswith("Value error, must be a finite number"):
+            parts.append(f"{loc} {err['msg'].removeprefix('Value error, ')}")
+        else:
+            parts.append(f"{loc}: {err['msg']}")
     return "invalid scenario config: " + "; ".join(parts)
 
 
