@@ -133,3 +133,16 @@ def test_inside_coverage_margins_seams_and_antimeridian():
     wrap = [(-10.0, 10.0, 170.0, 190.0)]
     got = orbit.inside_coverage([0.0, 0.0, 0.0, 0.0], [175.0, -175.0, 185.0, 160.0], wrap)
     assert got.tolist() == [True, True, True, False]
+
+
+def test_a_single_frame_trajectory_is_the_initial_state() -> None:
+    from lunanet.orbit import propagate
+
+    r0 = np.array([moon.RADIUS_M + 100e3, 0.0, 0.0])
+    v0 = np.array([0.0, 1630.0, 0.0])
+    tr = propagate(r0, v0, dt=2.5, n_frames=1)
+    assert tr.position.shape == (1, 3) and tr.velocity.shape == (1, 3)
+    np.testing.assert_array_equal(tr.position[0], r0)
+    np.testing.assert_array_equal(tr.velocity[0], v0)
+    two = propagate(r0, v0, dt=2.5, n_frames=2)
+    np.testing.assert_allclose(tr.acceleration[0], two.acceleration[0], rtol=1e-12)

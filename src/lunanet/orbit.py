@@ -162,9 +162,12 @@ def propagate(
     def rhs(_t, s):
         return np.concatenate([s[3:], acceleration_mcmf(s[:3], s[3:], j2=j2, omega=omega)])
 
+    if n_frames == 1:  # nothing to integrate (solve_ivp refuses an empty time span)
+        pos, vel = r0[None, :].copy(), v0[None, :].copy()
+        return Trajectory(t_eval, pos, vel, acceleration_mcmf(pos, vel, j2=j2, omega=omega))
     sol = solve_ivp(
         rhs,
-        (0.0, float(t_eval[-1]) if n_frames > 1 else 0.0),
+        (0.0, float(t_eval[-1])),
         np.concatenate([r0, v0]),
         method="DOP853",
         t_eval=t_eval,
