@@ -77,6 +77,7 @@ from scipy.stats import skew  # noqa: E402
 
 from lunanet.camera import Camera, Pose  # noqa: E402
 from lunanet.errors import GeometryError  # noqa: E402
+from lunanet.files import atomic_write_text  # noqa: E402
 from lunanet.render import Sun, pose_over, render_frame  # noqa: E402
 from lunanet.render.imagery import TRAIN_EXCLUDED_LON_DEG, WAC_GSD_M, wac_file  # noqa: E402
 from lunanet.render.likeness import (  # noqa: E402
@@ -536,7 +537,7 @@ def main(argv: list[str] | None = None) -> dict:
     dem_dir = a.dem_dir or a.real_dir / "gld100_dem"
     res = run(a.real_dir, dem_dir, progress=not a.quiet)
     a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(res, indent=1, allow_nan=False) + "\n")
+    atomic_write_text(a.out, json.dumps(res, indent=1, allow_nan=False) + "\n")
     if not a.quiet:
         print(format_table(res))
         print(f"written {a.out}")
