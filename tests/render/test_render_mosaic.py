@@ -127,3 +127,20 @@ def test_missing_file_and_bad_band(tmp_path):
     junk.write_bytes(b"not a tiff")
     with pytest.raises(ImageError, match="readable"):
         mosaic_frame(junk, pose_over(0.0, 0.0, 100.0), CAM)
+
+
+@pytest.mark.parametrize("crs_text", ["EPSG:4326", "+proj=eqc +R=6371000 +units=m +no_defs"])
+def test_earth_datum_is_refused(tmp_path, crs_text):
+    """A mosaic whose lunar CRS was lost (re-tagged WGS84, or eqc on an Earth sphere) would be
+    read on the wrong sphere: refused with the re-tag hint, not resampled."""
+    path = tmp_path / "earth.tif"
+    crs = CRS.from_user_input(crs_text)
+    if crs.is_geographic:
+        transform = from_origin(-180.0, 90.0, 2.0, 2.0)
+        data = np.zeros((90, 180))
+    else:
+        transform = from_origin(-2.0e7, 1.0e7, 2.0e5, 2.0e5)
+        data = np.zeros((100, 200))
+    _write(path, data, crs, transform)
+    with pytest.raises(ImageError, match="lunar sphere"):
+        mosaic_frame(path, pose_over(0.0, 0.0, 100.0), CAM)

@@ -105,10 +105,19 @@ def read_projection(ds) -> _Projection:
     except Exception:  # pragma: no cover - exotic WKT without a PROJ form
         params = {}
     radius = params.get("R") or params.get("a")
+    if radius is None and crs.is_geographic:
+        radius = _crs_sphere(crs)[0]
+    if radius is not None and np.isfinite(float(radius)) and (
+            abs(float(radius) - moon.RADIUS_M) > RADIUS_TOLERANCE_M):
+        # An Earth datum (a ~ 6378 km) means the lunar CRS was lost on the way: the longitudes
+        # and any eqc metres would be read on the wrong sphere.
+        raise ImageError(
+            f"{name} is georeferenced on a sphere or ellipsoid of radius {float(radius):.0f} m, "
+            f"not the {moon.RADIUS_M:.0f} m lunar sphere; " + _FIX_CRS
+        )
     if crs.is_geographic:
-        if radius is None:
-            radius = crs.ellipsoid.semi_major_metre if hasattr(crs, "ellipsoid") else None
-        return _Projection("longlat", float(radius or moon.RADIUS_M), 0.0, 0.0)
+        return _Projection("longlat", moon.RADIUS_M if radius is None else float(radius),
+                           0.0, 0.0)
     if params.get("proj") == "eqc":
         return _Projection(
             "eqc", float(radius or moon.RADIUS_M), float(params.get("lon_0", 0.0)),
