@@ -322,6 +322,12 @@ def test_detect_takes_weights(capsys, image, weights, tmp_path):
     assert json.loads(j.read_text())["detector"] == "lunanet"
 
 
+def test_weights_for_the_trinary_detector_is_a_plain_error(capsys, image, weights):
+    err = refused(capsys, detect(image, "--weights", str(weights["good"])), image,
+                  match="lunanet detector only")
+    assert "pydantic" not in err and "validation error" not in err
+
+
 # --- doctor -------------------------------------------------------------------------------------
 
 

@@ -25,7 +25,7 @@ from lunanet.detect.registry import (
     run_detector,
     uses_sun,
 )
-from lunanet.errors import ImageError
+from lunanet.errors import ConfigError, ImageError
 from lunanet.files import write_png
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -126,6 +126,9 @@ def detect_file(path: str | os.PathLike, detector: str = "lunanet", *,
     ``detections`` (list of ``{x, y, a, b, theta}``, px and rad), ``n_detections``,
     ``detect_ms`` (the ``detect`` call only) and ``overlay`` (path or None).
     """
+    if weights is not None and str(detector).strip().lower() != "lunanet":
+        raise ConfigError(f"--weights applies to the lunanet detector only, not {detector!r} "
+                          "(the trinary detector takes no weights file)")
     img = read_image(path)
     det = get_detector(detector, **({} if weights is None else {"weights": weights}))
     t0 = time.perf_counter()
