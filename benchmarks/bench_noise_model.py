@@ -66,8 +66,14 @@ from lunanet.camera import Camera, nadir_pose  # noqa: E402
 from lunanet.catalog import SOURCES  # noqa: E402
 from lunanet.catalog.catalog import catalog_on_dem  # noqa: E402
 from lunanet.coverage import footprint_margin_deg, world_info  # noqa: E402
+from lunanet.detect.registry import detector_fingerprint  # noqa: E402
 from lunanet.orbit import propagate  # noqa: E402
-from lunanet.protocol import frame_limits, sample_frame_specs  # noqa: E402
+from lunanet.protocol import (  # noqa: E402
+    TRAIN_EXCLUDED_LON_DEG,
+    frame_limits,
+    renderer_fingerprint,
+    sample_frame_specs,
+)
 from lunanet.render import Sun, render_frame  # noqa: E402
 from lunanet.sim.trial import sun_at  # noqa: E402
 from lunanet.world import make_world  # noqa: E402
@@ -187,6 +193,7 @@ def _q(x) -> dict:
 
 
 PIXEL_BINS_PX = (0.0, 5.0, 10.0, 20.0, 40.0, math.inf)
+PIXEL_RMS_MAX_R_PX = 20.0  # the filter's per-frame figure: the RMS of craters up to this radius
 
 
 def _pixel_noise(cid, off, gsd, r_px) -> tuple[dict, np.ndarray]:
@@ -227,6 +234,151 @@ def _pixel_noise(cid, off, gsd, r_px) -> tuple[dict, np.ndarray]:
         stats["fit"] = {"p0_px": fit["s0_m"], "q_radius": fit["k_radius"],
                         "clipped_fraction": fit["clipped_fraction"], "n": fit["craters"]}
     return stats, per_obs
+
+
+SUN_EL_BINS_DEG = (15.0, 25.0, 35.0, 45.0)
+
+
+def _robust_sigma_2d(d: np.ndarray) -> float:
+    """Per-axis sigma (same units as ``d`` (N, 2)) from the median radius of 2-D residuals."""
+    return float(np.median(np.hypot(*d.T)) / MEDIAN_RADIAL_2D) if len(d) else float("nan")
+
+
+def _radius_vs_catalog(obs: list[dict]) -> dict | None:
+    """``r_det / r_catalog - 1``: median (bias), robust spread, and their root sum square (the
+    matcher's ``diameter_sigma_frac``)."""
+    if not obs or not all("radius_ratio_catalog" in o for o in obs):
+        return None
+    q = np.array([o["radius_ratio_catalog"] for o in obs], dtype=float)
+    med = float(np.median(q))
+    spread = float(1.4826 * np.median(np.abs(q - med)))
+    return {"bias_frac": med, "spread_frac": spread, "sigma_frac": math.hypot(med, spread)}
+
+
+def _measurement_model(obs: list[dict]) -> dict:
+    """The per-frame measurement model of a detector: what the filter's ``R`` must hold.
+
+    * ``pixel_sigma_px``: per-frame centre scatter about each crater's own mean offset (craters
+      seen at least twice; robust, from the median radius), the white part of the error;
+    * ``static_px``: the crater means about the truth (per-crater offset, constant along a
+      pass: a landmark error, not a measurement noise), robust per-axis sigma, px;
+    * ``sun_bias``: the mean per-frame offset along the image direction towards the sun, px
+      and as a fraction of the true radius (and across it, a check that should be ~0);
+    * ``radius``: the per-frame scatter of ``r_det / r_true - 1`` about each crater's mean
+      (robust), and its median (the bias);
+    * ``tails``: the per-frame residuals normalised by the robust sigma: share beyond 3 and 5
+      sigma per axis (a Gaussian: 0.0027 and 6e-7) and 2-D beyond the chi-square(2) 99.9 %
+      quantile (0.001), and the excess kurtosis per axis (0);
+    * ``by_sun_elevation``: the pixel sigma and the sun bias per sun-elevation bin.
+    """
+    if not obs:
+        return {}
+    cid = np.array([o["catalog_id"] for o in obs])
+    off = np.array([o["offset_px"] for o in obs], dtype=float)
+    r_px = np.array([o["radius_px"] for o in obs], dtype=float)
+    rad = np.array([o["radius_ratio"] for o in obs], dtype=float)
+    have_sun = all("sun_img" in o for o in obs)
+    res = np.full_like(off, np.nan)
+    res_r = np.full(len(obs), np.nan)
+    means = np.zeros_like(off)
+    for c in np.unique(cid):
+        rows = np.flatnonzero(cid == c)
+        means[rows] = off[rows].mean(axis=0)
+        if len(rows) < 2:
+            continue
+        w = math.sqrt(len(rows) / (len(rows) - 1))
+        res[rows] = (off[rows] - off[rows].mean(axis=0)) * w
+        res_r[rows] = (rad[rows] - rad[rows].mean()) * w
+    ok = np.isfinite(res[:, 0])
+    sig = _robust_sigma_2d(res[ok])
+    z = res[ok] / sig if ok.any() else np.empty((0, 2))
+    first = np.unique(cid, return_index=True)[1]
+    out: dict = {
+        "observations": int(len(obs)),
+        "pixel_sigma_px": sig,
+        "pixel_sigma_px_rms": float(np.sqrt(np.mean(res[ok] ** 2))) if ok.any() else None,
+        "total_sigma_px": _robust_sigma_2d(off),
+        "static_px": {"sigma_px_robust": _robust_sigma_2d(means[first]),
+                      "craters": int(len(first))},
+        "radius": {"sigma_frac": float(1.4826 * np.median(np.abs(res_r[ok]))) if ok.any()
+                   else None,
+                   "bias_frac": float(np.median(rad)),
+                   "total_sigma_frac": float(1.4826 * np.median(np.abs(rad - np.median(rad))))},
+        "radius_vs_catalog": _radius_vs_catalog(obs),
+        "tails": {
+            "beyond_3_sigma_per_axis": float(np.mean(np.abs(z) > 3.0)) if len(z) else None,
+            "beyond_5_sigma_per_axis": float(np.mean(np.abs(z) > 5.0)) if len(z) else None,
+            "beyond_chi2_999": float(np.mean(np.sum(z**2, axis=1) > CHI2_2_999))
+            if len(z) else None,
+            "excess_kurtosis": float(np.mean(z**4) / np.mean(z**2) ** 2 - 3.0)
+            if len(z) else None,
+            "gaussian": {"beyond_3_sigma_per_axis": 0.0027, "beyond_5_sigma_per_axis": 5.7e-7,
+                         "beyond_chi2_999": 0.001, "excess_kurtosis": 0.0},
+        },
+    }
+    if have_sun:
+        sun = np.array([o["sun_img"] for o in obs], dtype=float)
+        along = np.einsum("ij,ij->i", off, sun)
+        across = off[:, 0] * -sun[:, 1] + off[:, 1] * sun[:, 0]
+        n = len(obs)
+        out["sun_bias"] = {
+            "along_px": float(along.mean()), "along_px_sem": float(along.std(ddof=1)
+                                                                   / math.sqrt(n)),
+            "across_px": float(across.mean()),
+            "along_over_r": float(np.mean(along / r_px)),
+            "along_over_r_sem": float(np.std(along / r_px, ddof=1) / math.sqrt(n)),
+            "along_over_r_median": float(np.median(along / r_px)),
+        }
+        el = np.array([o["sun_el_deg"] for o in obs], dtype=float)
+        bins = []
+        for lo, hi in zip(SUN_EL_BINS_DEG[:-1], SUN_EL_BINS_DEG[1:], strict=True):
+            m = (el >= lo) & (el < hi)
+            if m.sum() < 10:
+                continue
+            bins.append({"sun_el_deg": [lo, hi], "n": int(m.sum()),
+                         "pixel_sigma_px": _robust_sigma_2d(res[m & ok]),
+                         "sun_bias_along_over_r": float(np.mean(along[m] / r_px[m]))})
+        out["by_sun_elevation"] = bins
+    by_r = []
+    for lo, hi in zip(PIXEL_BINS_PX[:-1], PIXEL_BINS_PX[1:], strict=True):
+        m = (r_px >= lo) & (r_px < hi)
+        if m.sum() < 10:
+            continue
+        item = {"r_px": [lo, hi if math.isfinite(hi) else None], "n": int(m.sum()),
+                "pixel_sigma_px": _robust_sigma_2d(res[m & ok]),
+                "radius_sigma_frac": float(1.4826 * np.median(np.abs(res_r[m & ok])))
+                if (m & ok).any() else None}
+        if have_sun:
+            item["sun_bias_along_px"] = float(np.mean(along[m]))
+        by_r.append(item)
+    out["by_radius_px"] = by_r
+    out["structure_function"] = _structure_function(obs)
+    return out
+
+
+def _structure_function(obs: list[dict], max_lag: int = 9) -> list[dict]:
+    """How the centre error of one crater decorrelates along a track: for each lag (in track
+    frames), ``D = median(|e_j - e_i|^2) / (2 x 0.693 x 2)`` per axis (px^2; robust: the
+    median of a chi-square(2) is 1.386), over pairs of observations of the same crater in
+    the same track whose difference is under 1.5 px. White noise of sigma gives ``D =
+    sigma^2`` at every lag; an error that drifts along the pass makes ``D`` grow with the
+    lag."""
+    by: dict = {}
+    for o in obs:
+        by.setdefault((o["track"], o["catalog_id"]), []).append(o)
+    diffs: dict[int, list[float]] = {k: [] for k in range(1, max_lag + 1)}
+    for rows in by.values():
+        f = np.array([o["frame"] for o in rows])
+        e = np.array([o["offset_px"] for o in rows], dtype=float)
+        for i in range(len(rows)):
+            for j in range(i + 1, len(rows)):
+                lag = abs(int(f[j] - f[i]))
+                d2 = float(np.sum((e[j] - e[i]) ** 2))
+                if lag in diffs and d2 < 1.5**2:
+                    diffs[lag].append(d2)
+    return [{"lag_frames": k, "pairs": len(v),
+             "d_px2_per_axis": float(np.median(v) / (2.0 * 2.0 * math.log(2.0)))}
+            for k, v in diffs.items() if len(v) >= 10]
 
 
 def _analyse(obs: list[dict]) -> dict:
@@ -323,15 +475,22 @@ def _detectors(names: list[str], weights: str | None, trinary_params: str | None
 
 
 def run(args: argparse.Namespace) -> dict:
-    dem_dir = args.dem_dir or os.environ.get("LUNANET_DEM_DIR") or str(_DEFAULT_DEM)
-    world = make_world("real", seed=args.world_seed, dem_dir=dem_dir)
-    nav_cat = catalog_on_dem(world.catalog, world.dem)
     cam = Camera()
     f = cam.focal_px
+    if args.world == "real":
+        dem_dir = args.dem_dir or os.environ.get("LUNANET_DEM_DIR") or str(_DEFAULT_DEM)
+        world = make_world("real", seed=args.world_seed, dem_dir=dem_dir)
+        nav_cat = catalog_on_dem(world.catalog, world.dem)
+    else:
+        world = make_world("synthetic", seed=args.world_seed)
+        nav_cat = world.catalog
     limits = frame_limits(world, cam, 120.0 + 2.0, "train")
     track_km = (args.per_track - 1) * args.spacing * DT_S * GROUND_SPEED_KM_S
     limits["margin_deg"] = (footprint_margin_deg(cam, 122.0)
                             + math.degrees(track_km * 1e3 / moon.RADIUS_M))
+    # Training frames never touch the WAC test strip (75-105 E) nor the held-out band
+    # (150-180 E), in either world (frame_limits sets it for the real world only).
+    limits["exclude_lon_deg"] = TRAIN_EXCLUDED_LON_DEG
     specs = sample_frame_specs(args.tracks, args.seed, region="train", **limits)
     frames = _track_frames(specs, args.per_track, args.spacing)
     dets = _detectors(args.detectors, args.weights, args.trinary_params)
@@ -385,6 +544,13 @@ def run(args: argparse.Namespace) -> dict:
                     "sun_en": [float(s_h @ east), float(s_h @ north)],
                     "radius_px": rt,
                     "radius_ratio": rd / rt - 1.0,
+                    # against the catalog radius (what the matcher compares with): in the
+                    # synthetic world the true radius is the catalog's x N(1, 0.05)
+                    "radius_ratio_catalog": rd / rt * float(tru.radius_m[i_t])
+                    / float(nav_cat.radii_m[c]) - 1.0,
+                    "sun_img": [math.cos(fr.sun_azimuth_image_rad),
+                                math.sin(fr.sun_azimuth_image_rad)],
+                    "sun_el_deg": float(sun.elevation_deg),
                 })
     elapsed = time.perf_counter() - t_start
     result = {
@@ -394,7 +560,12 @@ def run(args: argparse.Namespace) -> dict:
         "brightness": 1.0, "region": "train", "alt_km": [80.0, 120.0],
         "frame_centres": [{"lat_deg": s.lat_deg, "lon_deg": s.lon_deg, "alt_km": s.alt_km,
                            "sun_elevation_deg": s.sun_elevation_deg} for s in specs],
+        "world": args.world,
         "weights": args.weights, "trinary_params": args.trinary_params,
+        "detector_fingerprints": {k: detector_fingerprint(v) for k, v in dets.items()},
+        "weights_sha256": (getattr(dets["lunanet"], "_weights_sha256", None)
+                           if "lunanet" in dets else None),
+        "renderer": renderer_fingerprint(),
         "catalog_craters_in_truth": n_truth_cat,
         "seconds": elapsed,
         "ms_per_frame": {k: float(np.median(v)) for k, v in ms.items() if v},
@@ -410,6 +581,7 @@ def run(args: argparse.Namespace) -> dict:
 
 def _summarise(obs: list[dict], n_detections: int) -> dict:
     a = _analyse(obs)
+    a["measurement"] = _measurement_model(obs)
     a["detections"] = n_detections
     a["associated_catalog"] = len(obs)
     a["distinct_craters"] = len({o["catalog_id"] for o in obs})
@@ -483,6 +655,101 @@ def _print(result: dict) -> None:
               "(robust)")
 
 
+def package_entries(result: dict, result_path: Path | None = None) -> dict:
+    """The measured-noise entries of ``result`` for the package file, by detector.
+
+    Each entry: ``pixel_sigma_px`` (per-frame centre noise: the RMS, tails included, of the
+    craters up to 20 px radius; ``pixel_sigma_px_robust`` the robust core,
+    ``pixel_sigma_px_rms`` the RMS of all, ``pixel_sigma_by_radius_px`` by radius bin),
+    ``landmark`` (per source ``{s0_m, k_radius}``: the static per-crater
+    offset fit, ``landmark_core``, scaled by ``landmark_scale`` to the second moment of all the
+    craters, outliers included), ``diameter_sigma_frac``
+    (detected over catalog radius, root sum square of bias and spread), ``radius_bias_frac``,
+    ``radius_sigma_frac`` (per frame), ``sun_bias_over_r``, ``tails`` and ``provenance``
+    (command, frames, seed, world seed, weights SHA-256, detector fingerprint, renderer, date).
+    """
+    import datetime
+
+    out = {}
+    for name, a in result["detectors"].items():
+        m = a.get("measurement") or {}
+        if not m or not all(src in a for src in SOURCES):
+            continue
+        rvc = m.get("radius_vs_catalog") or {}
+        # The clipped ML fit describes the core; the offsets are heavier-tailed, and a Kalman
+        # filter is consistent with the second moment of what it is fed: the landmark figures
+        # are the fit scaled so that the mean 2-D NIS of all the craters is 2.
+        scale = {src: math.sqrt(max(1.0, float(a[src]["calibration"]["mean_nis_over_2"])))
+                 for src in SOURCES}
+        # The filter's per-frame figure: the RMS (tails included) of craters under
+        # PIXEL_RMS_MAX_R_PX: the robust core (pixel_sigma_px_robust) left the filter
+        # overconfident in velocity (mean NEES 8.8 over 4 LunaNet trajectories against 6.3
+        # with the RMS; runs/issue15); the few larger craters, noisier still, meet the gate.
+        bins = [b for b in a.get("pixel_noise", {}).get("by_radius_px", [])
+                if b["r_px"][1] is not None and b["r_px"][1] <= PIXEL_RMS_MAX_R_PX]
+        n_b = sum(b["n"] for b in bins)
+        rms_small = (math.sqrt(sum(b["n"] * b["sigma_px_rms"] ** 2 for b in bins) / n_b)
+                     if n_b else float(m["pixel_sigma_px_rms"]))
+        out[name] = {
+            "pixel_sigma_px": round(rms_small, 4),
+            "pixel_sigma_px_robust": round(float(m["pixel_sigma_px"]), 4),
+            "pixel_sigma_px_rms": m.get("pixel_sigma_px_rms"),
+            "pixel_sigma_by_radius_px": [
+                {"r_px": b["r_px"], "n": b["n"], "rms": b["sigma_px_rms"],
+                 "robust": b["sigma_px_robust"]}
+                for b in a.get("pixel_noise", {}).get("by_radius_px", [])],
+            "landmark": {src: {"s0_m": round(float(a[src]["fit"]["s0_m"]) * scale[src], 1),
+                               "k_radius": round(float(a[src]["fit"]["k_radius"]) * scale[src],
+                                                 4)}
+                         for src in SOURCES},
+            "landmark_core": {src: {"s0_m": round(float(a[src]["fit"]["s0_m"]), 1),
+                                    "k_radius": round(float(a[src]["fit"]["k_radius"]), 4),
+                                    "clipped_fraction": a[src]["fit"]["clipped_fraction"]}
+                              for src in SOURCES},
+            "landmark_scale": {src: round(scale[src], 3) for src in SOURCES},
+            "diameter_sigma_frac": round(float(rvc["sigma_frac"]), 4) if rvc else None,
+            "radius_bias_frac": round(float(m["radius"]["bias_frac"]), 4),
+            "radius_sigma_frac": m["radius"]["sigma_frac"],
+            "sun_bias_over_r": (m.get("sun_bias") or {}).get("along_over_r"),
+            "sun_bias_over_r_sem": (m.get("sun_bias") or {}).get("along_over_r_sem"),
+            "static_sigma_px": m["static_px"]["sigma_px_robust"],
+            "tails": {k: v for k, v in m["tails"].items() if k != "gaussian"},
+            "provenance": {
+                "command": result["command"],
+                "result": None if result_path is None else str(result_path),
+                "world": result.get("world", "real"),
+                "frames": result["frames"], "tracks": result["tracks"],
+                "per_track": result["per_track"], "spacing_frames": result["spacing_frames"],
+                "seed": result["seed"], "world_seed": result["world_seed"],
+                "region": result["region"], "brightness": result["brightness"],
+                "observations": m["observations"],
+                "weights_sha256": result.get("weights_sha256") if name == "lunanet" else None,
+                "trinary_params": result.get("trinary_params") if name == "trinary" else None,
+                "detector_fingerprint": (result.get("detector_fingerprints") or {}).get(name),
+                "renderer": result.get("renderer"),
+                "date": datetime.date.today().isoformat(),
+            },
+        }
+    return out
+
+
+def write_package_data(path: Path, result: dict, result_path: Path | None) -> None:
+    """Merge the entries of ``result`` into the package JSON at ``path`` (by detector and
+    world; other entries kept)."""
+    from lunanet.files import atomic_write_text
+
+    table = json.loads(path.read_text()) if path.is_file() else {}
+    table.setdefault("format", "lunanet-measured-noise/1")
+    table.setdefault("about", "Measured measurement models of the shipped detectors, per "
+                     "world: written by python -m benchmarks.bench_noise_model --package-data; "
+                     "read by lunanet.detect.registry.measured_noise.")
+    dets = table.setdefault("detectors", {})
+    world = result.get("world", "real")
+    for name, entry in package_entries(result, result_path).items():
+        dets.setdefault(name, {})[world] = entry
+    atomic_write_text(path, json.dumps(_clean(table), indent=1, sort_keys=True) + "\n")
+
+
 def _clean(value):
     """JSON-safe copy: non-finite floats become None."""
     if isinstance(value, dict):
@@ -492,6 +759,13 @@ def _clean(value):
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
+
+
+def _relative(path: Path) -> Path:
+    try:
+        return path.resolve().relative_to(_ROOT)
+    except ValueError:
+        return path
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -508,6 +782,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--weights", default=None, help="LunaNet weights (default: shipped)")
     ap.add_argument("--trinary-params", default=None, help="trinary parameter set name")
     ap.add_argument("--dem-dir", default=None)
+    ap.add_argument("--world", choices=("real", "synthetic"), default="real")
+    ap.add_argument("--package-data", type=Path, default=None, help="also write the fitted "
+                    "measurement models into this package JSON (e.g. "
+                    "src/lunanet/detect/weights/measured_noise.json), keyed by detector and "
+                    "world, with their provenance")
     ap.add_argument("--observations", action="store_true", help="keep every observation in "
                     "the JSON")
     ap.add_argument("--from-json", type=Path, default=None, help="redo the analysis of a "
@@ -518,6 +797,12 @@ def main(argv: list[str] | None = None) -> int:
     args.detectors = [d.strip() for d in args.detectors.split(",") if d.strip()]
     if args.tracks < 1 or args.per_track < 1 or args.spacing < 1:
         raise SystemExit("--tracks, --per-track and --spacing must be >= 1")
+    if args.from_json is not None and args.package_data is not None:
+        # package the figures of an earlier result as they are (no reanalysis, no output)
+        write_package_data(args.package_data, json.loads(args.from_json.read_text()),
+                           _relative(args.from_json))
+        print(f"wrote {args.package_data}")
+        return 0
     if args.from_json is not None:
         result = reanalyse(json.loads(args.from_json.read_text()))
         result["command"] += " | reanalysed: python -m benchmarks.bench_noise_model " + " ".join(
@@ -530,6 +815,9 @@ def main(argv: list[str] | None = None) -> int:
     args.out.write_text(json.dumps(_clean(result), indent=1, allow_nan=False))
     _print(result)
     print(f"\nwrote {args.out}")
+    if args.package_data is not None:
+        write_package_data(args.package_data, result, _relative(args.out))
+        print(f"wrote {args.package_data}")
     return 0
 
 

@@ -20,6 +20,16 @@ outcome is one of
   option parser) on stderr;
 * ``correct``: exit status 0 and the right result.
 
+The ``interruption`` probes (SIGTERM, SIGINT, SIGHUP, ``kill -9`` of the main process or of a
+worker, two runs into one ``--out``, temporary files) run ``lunanet montecarlo`` in the
+background on a tiny synthetic-world scenario and act on it mid-run. There ``correct`` means: the
+exit status of the signal (128 + its number), one line on stderr saying how many trials are
+saved and the command that resumes, and no process of the run alive 5 s after it ended; a
+worker that outlives its run counts as ``silent wrong`` (nothing says so, and it holds its
+memory for minutes); a stop with no message, or a dead worker reported as a bug, as
+``uncaught``; a second run doing all the work beside the first as ``silent wrong``; a temporary
+file of a running run deleted by another as ``data loss``.
+
 Prints a table by kind and writes every probe's outcome, exit status, the last line of stderr
 and its wall time to the JSON.
 """
@@ -27,10 +37,14 @@ and its wall time to the JSON.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import json
 import os
+import re
+import shlex
 import shutil
+import signal
 import stat
 import subprocess
 import sys
@@ -44,6 +58,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 OUTCOMES = ("clear error", "correct", "uncaught", "silent wrong", "data loss", "skipped")
+ENV: dict[str, str] = {}  # the environment of every ``python -m lunanet`` (set by main)
 
 
 @dataclass
@@ -488,7 +503,285 @@ def make_probes(fx: Fixtures, mounts: dict[str, Path | None]) -> list[Probe]:
     def _(d, run):
         return classify(run("detect", str(d), "--detector", "trinary"), {}, refuse=True)
 
+    if Path("/proc/self/stat").exists():
+        make_interruption_probes(add)
     return P
+
+
+# --- interruption probes: background runs acted on mid-run -----------------------------------
+
+MC_TINY = ("montecarlo", "--world", "synthetic", "--detectors", "truth", "--brightness", "1.0",
+           "--trajectories", "4", "--quiet")
+
+
+def _proc_table() -> dict[int, tuple[int, str]]:
+    """pid -> (parent pid, state) of every process (Linux /proc)."""
+    table = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            table[int(d.name)] = (int(fields[1]), fields[0])
+    return table
+
+
+def _descendants(pid: int) -> list[int]:
+    table = _proc_table()
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        kids = [c for c, (pp, st) in table.items() if pp == p and st not in "ZX"]
+        out += kids
+        todo += kids
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        st = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return st not in "ZX"
+
+
+def _wait_for(cond, timeout_s: float) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return bool(cond())
+
+
+class Background:
+    """``python -m lunanet ARGS`` in the background, in its own session (process group)."""
+
+    def __init__(self, d: Path, *args: str, tag: str = "bg") -> None:
+        self.args = list(args)
+        self.err_path = d / f"{tag}.stderr"
+        self.t0 = time.perf_counter()
+        with open(self.err_path, "w") as fh:
+            self.proc = subprocess.Popen([sys.executable, "-m", "lunanet", *args], cwd=d,
+                                         env=ENV, stdout=subprocess.DEVNULL, stderr=fh,
+                                         start_new_session=True)
+        self.seen: set[int] = set()
+
+    def note_children(self) -> list[int]:
+        kids = _descendants(self.proc.pid)
+        self.seen.update(kids)
+        return kids
+
+    def workers_up(self, n: int = 2, timeout_s: float = 120.0) -> bool:
+        def up():
+            kids = self.note_children()
+            return len([k for k in kids if b"popen_loky" in _cmdline(k)]) >= n
+        return _wait_for(up, timeout_s)
+
+    def wait(self, timeout_s: float = 180.0) -> int:
+        try:
+            rc = self.proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            rc = -999
+        return rc
+
+    def leftovers(self, grace_s: float = 5.0) -> list[int]:
+        """Processes of this run still alive ``grace_s`` after the main one ended."""
+        _wait_for(lambda: not any(_alive(p) for p in self.seen), grace_s)
+        return [p for p in self.seen if _alive(p)]
+
+    def stderr(self) -> str:
+        return self.err_path.read_text(errors="replace")
+
+    def cleanup(self) -> None:
+        with contextlib.suppress(ProcessLookupError):
+            self.proc.kill()
+        for p in self.seen:
+            if _alive(p):
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(p, signal.SIGKILL)
+
+
+def _cmdline(pid: int) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return b""
+
+
+def _saved(out: Path) -> int:
+    return len(list((out / "trials").glob("*.json"))) if (out / "trials").is_dir() else 0
+
+
+_RESUME = re.compile(r"^interrupted by (SIG[A-Z]+): (\d+) of (\d+) trials saved in (.+); run the "
+                     r"same command again to resume: (lunanet .+)$")
+
+
+def interrupted_outcome(bg: Background, rc: int, sig: int, out: Path) -> tuple[str, str]:
+    """Outcome of a run stopped by ``sig``: the status, the one line, no process left."""
+    left = bg.leftovers()
+    err = bg.stderr()
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    last = lines[-1][:200] if lines else ""
+    if left:
+        return "silent wrong", f"{len(left)} processes alive 5 s after the run ended; rc {rc}; " \
+                               f"{last}"
+    want = 128 + sig
+    m = _RESUME.match(lines[-1]) if len(lines) == 1 else None
+    if rc != want or m is None:
+        return "uncaught", f"rc {rc} (want {want}); {len(lines)} stderr lines; {last}"
+    if int(m[2]) != _saved(out) or shlex.split(m[5])[1:] != bg.args:
+        return "silent wrong", f"the message does not match the folder: {last}"
+    return "correct", f"rc {rc}; {last[:120]}..."
+
+
+def make_interruption_probes(add) -> None:
+    kind = "interruption"
+
+    def mc_args(out: Path, frames: str = "300", workers: str = "2") -> tuple[str, ...]:
+        return (*MC_TINY, "--frames", frames, "--workers", workers, "--out", str(out))
+
+    def signal_probe(name: str, sig: int, *, group: bool, workers: str = "2",
+                     twice: bool = False, resume: bool = False):
+        @add(name, kind)
+        def _(d, run):
+            out = d / "run"
+            bg = Background(d, *mc_args(out, "40" if resume else "300", workers))
+            try:
+                if workers == "1":
+                    _wait_for(lambda: (out / "trials").is_dir(), 120)
+                    time.sleep(1.0)
+                    bg.note_children()
+                elif not bg.workers_up():
+                    return "uncaught", "the workers never started"
+                if resume:
+                    _wait_for(lambda: _saved(out) >= 1, 120)
+                    bg.note_children()
+                send = (lambda s: os.killpg(bg.proc.pid, s)) if group else bg.proc.send_signal
+                send(sig)
+                if twice:
+                    time.sleep(0.05)
+                    with contextlib.suppress(ProcessLookupError):
+                        send(sig)
+                rc = bg.wait()
+                outcome, note = interrupted_outcome(bg, rc, sig, out)
+                if twice and outcome == "uncaught" and rc == 128 + sig and not bg.leftovers():
+                    outcome, note = "correct", f"rc {rc}, stopped at once; {note}"
+                if resume and outcome == "correct":
+                    n = _saved(out)
+                    res = run(*bg.args)
+                    if res.rc != 0 or _saved(out) != 4:
+                        return "uncaught", f"the resume failed: rc {res.rc}; {res.err[-200:]}"
+                    note = f"{n} of 4 saved, resumed to 4/4; {note}"
+                return outcome, note
+            finally:
+                bg.cleanup()
+
+    signal_probe("montecarlo SIGTERM to the main process (docker stop, kill)",
+                 signal.SIGTERM, group=False)
+    signal_probe("montecarlo SIGTERM to the process group (timeout, SLURM)",
+                 signal.SIGTERM, group=True)
+    signal_probe("montecarlo SIGINT to the process group (Ctrl-C)", signal.SIGINT, group=True)
+    signal_probe("montecarlo SIGHUP (terminal closed)", signal.SIGHUP, group=False)
+    signal_probe("montecarlo --workers 1 SIGTERM (trials in this process)", signal.SIGTERM,
+                 group=False, workers="1")
+    signal_probe("montecarlo SIGTERM twice (impatient stop)", signal.SIGTERM, group=False,
+                 twice=True)
+    signal_probe("montecarlo SIGTERM after a trial, then the printed command resumes",
+                 signal.SIGTERM, group=False, resume=True)
+
+    @add("montecarlo kill -9 of the main process", kind)
+    def _(d, run):
+        out = d / "run"
+        bg = Background(d, *mc_args(out))
+        try:
+            if not bg.workers_up():
+                return "uncaught", "the workers never started"
+            bg.proc.kill()
+            bg.wait()
+            left = bg.leftovers()
+            if left:
+                return "silent wrong", f"{len(left)} processes alive 5 s after kill -9 of main"
+            return "correct", "no process left within 5 s"
+        finally:
+            bg.cleanup()
+
+    @add("montecarlo a worker killed (kill -9, as by the OOM killer)", kind)
+    def _(d, run):
+        out = d / "run"
+        bg = Background(d, *mc_args(out, frames="40"))
+        try:
+            if not bg.workers_up():
+                return "uncaught", "the workers never started"
+            _wait_for(lambda: _saved(out) >= 1, 120)
+            worker = next(k for k in bg.note_children() if b"popen_loky" in _cmdline(k))
+            os.kill(worker, signal.SIGKILL)
+            rc = bg.wait()
+            left = bg.leftovers()
+            lines = [ln for ln in bg.stderr().strip().splitlines() if ln.strip()]
+            last = lines[-1][:200] if lines else ""
+            if left:
+                return "silent wrong", f"{len(left)} processes alive 5 s after; rc {rc}; {last}"
+            ok = (rc == 2 and len(lines) == 1 and lines[0].startswith("error: ")
+                  and f"of 4 trials saved in {out}" in lines[0]
+                  and "run the same command again to resume: lunanet " in lines[0])
+            return ("clear error", last) if ok else ("uncaught", f"rc {rc}; {last}")
+        finally:
+            bg.cleanup()
+
+    def busy_run(d: Path, out: Path) -> Background:
+        bg = Background(d, *mc_args(out, frames="100"), tag="first")
+        if not bg.workers_up():
+            bg.cleanup()
+            raise RuntimeError("the first run's workers never started")
+        return bg
+
+    @add("montecarlo two runs into one --out at once", kind)
+    def _(d, run):
+        out = d / "run"
+        first = busy_run(d, out)
+        try:
+            res = run(*mc_args(out, frames="100"))
+            if res.rc == 0:
+                return "silent wrong", "the second run did all the work beside the first"
+            o, note = classify(res, {}, refuse=True)
+            return o, f"{note} ({res.wall_s:.1f} s)"
+        finally:
+            first.cleanup()
+
+    @add("montecarlo a starting run and the .tmp file another is about to rename", kind)
+    def _(d, run):
+        out = d / "run"
+        first = busy_run(d, out)
+        try:
+            tmp = out / "trials" / ".truth__b1p0__s000003.npz.inflight.tmp"
+            tmp.write_bytes(b"half written by the first run")
+            w = watch(tmp)
+            res = run(*mc_args(out, frames="100"))
+            o, note = classify(res, w, refuse=True)
+            if o == "silent wrong":
+                note = "the second run did all the work beside the first"
+            return o, note
+        finally:
+            first.cleanup()
+
+    @add("navigate SIGTERM mid-flight", kind)
+    def _(d, run):
+        bg = Background(d, "navigate", "--world", "synthetic", "--detector", "truth",
+                        "--frames", "2000", "--quiet")
+        try:
+            time.sleep(6.0)
+            bg.note_children()
+            bg.proc.send_signal(signal.SIGTERM)
+            rc = bg.wait()
+            lines = [ln for ln in bg.stderr().strip().splitlines() if ln.strip()]
+            if rc == 143 and lines == ["interrupted by SIGTERM"] and not bg.leftovers():
+                return "correct", "rc 143; interrupted by SIGTERM"
+            return "uncaught", f"rc {rc}; {lines[-1][:200] if lines else 'no message'}"
+        finally:
+            bg.cleanup()
 
 
 # --- running -------------------------------------------------------------------------------
@@ -517,12 +810,15 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--src", type=Path, default=ROOT / "src")
     ap.add_argument("--only", default=None)
+    ap.add_argument("--kind", default=None, help="Run only the probes of this kind.")
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--timeout", type=float, default=180.0)
     args = ap.parse_args(argv)
     src = args.src.resolve()
     env = {**os.environ, "PYTHONPATH": str(src), "LUNANET_DEBUG": ""}
     env.pop("LUNANET_DEBUG")
+    ENV.clear()
+    ENV.update(env)
 
     def lunanet(*a: str, cwd: Path | None = None) -> Result:
         t0 = time.perf_counter()
@@ -547,6 +843,8 @@ def main(argv: list[str] | None = None) -> int:
         fx = Fixtures(scratch / "fixtures", lunanet, src)
         for i, probe in enumerate(make_probes(fx, mounts)):
             if args.only and args.only not in probe.name:
+                continue
+            if args.kind and args.kind != probe.kind:
                 continue
             if probe.needs_root and (mounts["ro"] is None or mounts["full"] is None):
                 rows.append({"name": probe.name, "kind": probe.kind, "outcome": "skipped",

@@ -295,7 +295,13 @@ def train_cmd(
         extra_datasets=tuple(str(p) for p in extra_dataset),
         real_dir=None if real_dir is None else str(real_dir),
     )
-    result = tr.train(cfg, resume=resume, progress=not quiet, max_minutes=max_minutes)
+    try:
+        result = tr.train(cfg, resume=resume, progress=not quiet, max_minutes=max_minutes)
+    except KeyboardInterrupt as exc:  # say where training goes on from
+        ck = out / "checkpoint.pt"
+        raise _Interrupted(exc, resume=None if not ck.is_file() else lambda args: (
+            f"the last checkpoint is {ck} (one every --checkpoint-every-s); continue with: "
+            + _command([*args, *([] if "--resume" in args else ["--resume"])]))) from None
     payload = result.to_dict()
     write_json(json_path, payload, inputs=inputs)
     calib = result.calibration or {}
@@ -502,10 +508,8 @@ def _montecarlo_and_report(cfg: Any, out: Path, workers: int, scheduler: str | N
     try:
         run = run_montecarlo(cfg, out, workers=workers, scheduler=scheduler,
                              progress=not quiet)
-    except KeyboardInterrupt:
-        typer.echo(f"the finished trials are saved in {out}; run the same command again to "
-                   "resume", err=True)
-        raise
+    except KeyboardInterrupt as exc:  # it says what is saved: past typer's bare exit 130
+        raise _Interrupted(exc) from None
     report = write_report(out, config=cfg, trials=run.trials)
     payload = {**report.summary, "out_dir": str(out), "report": str(report.html_path),
                "trials_run": run.ran, "trials_resumed": run.resumed,
@@ -533,7 +537,8 @@ def montecarlo_cmd(
     brightness: str | None = typer.Option(None, "--brightness", help="Comma-separated levels, "
                                           "e.g. 0.7,1.0,1.3."),
     seed: int | None = typer.Option(None, "--seed", min=0, help="First trajectory seed."),
-    init: str | None = typer.Option(None, "--init", help="Filter start: truth or perturbed."),
+    init: str | None = typer.Option(None, "--init", help="Filter start: truth, perturbed or "
+                                    "lost."),
     other_brightness_trajectories: int | None = typer.Option(
         None, "--other-brightness-trajectories",
         help="Fly levels other than 1.0 only on the first N trajectories (paper: 20)."),
@@ -644,12 +649,108 @@ def evaluate_matcher_cmd(
     )] + _world_rows(payload), quiet)
 
 
+@app.command("identify")
+def identify_cmd(
+    image: Path = typer.Argument(..., help="8-bit or 16-bit grayscale image of a nadir frame."),
+    alt_km: float = typer.Option(..., "--alt-km", help="Approximate camera altitude above the "
+                                 "1737.4 km sphere, km."),
+    detector: str = typer.Option("lunanet", "--detector", help="lunanet or trinary."),
+    fov_deg: float = typer.Option(70.0, "--fov-deg", help="Horizontal field of view, deg."),
+    attitude: str | None = typer.Option(None, "--attitude", help="MCMF -> camera rotation: 9 "
+                                        "comma-separated numbers, row by row (default: "
+                                        "unknown rotation about a nadir boresight)."),
+    weights: Path | None = typer.Option(None, "--weights", help="LunaNet weights file "
+                                        "(default: the shipped ones)."),
+    data_dir: Path | None = DataDirOpt,
+    json_path: Path | None = JsonOpt,
+    quiet: bool = QuietOpt,
+) -> None:
+    """Lost-in-space identification of one image: its catalog craters and the camera pose."""
+    from lunanet.identify.image import identify_image
+
+    inputs = (image, weights, *_catalog_files(data_dir))
+    preflight({"--json": json_path}, inputs=inputs)
+    rot = None
+    if attitude is not None:
+        vals = _csv(attitude, float, "--attitude")
+        if vals is None or len(vals) != 9:
+            raise ConfigError(f"--attitude takes 9 comma-separated numbers (a 3x3 rotation, row "
+                              f"by row); got {attitude!r}")
+        rot = [list(vals[0:3]), list(vals[3:6]), list(vals[6:9])]
+    payload = identify_image(image, alt_km=alt_km, detector=detector, fov_deg=fov_deg,
+                             attitude=rot, weights=weights, data_dir=data_dir)
+    write_json(json_path, payload, inputs=inputs)
+    rows: list[tuple[str, Any]] = [
+        ("image", payload["image"]), ("detections", payload["n_detections"]),
+        ("refused", payload["refused"]), ("reason", payload["reason"] or "-"),
+        ("identified", len(payload["identified"])), ("confidence", payload["confidence"]),
+    ]
+    if payload["position_m"] is not None:
+        rows += [("lat deg", payload["lat_deg"]), ("lon deg", payload["lon_deg"]),
+                 ("alt km", payload["alt_km"]),
+                 ("position sigma m", ", ".join(f"{v:.0f}" for v in payload["position_sigma_m"]))]
+    rows += [("identify ms", payload["elapsed_ms"]), ("detect ms", payload["detect_ms"])]
+    print_table(rows, quiet)
+
+
+@app.command("evaluate-identification")
+def evaluate_identification_cmd(
+    frames: int = typer.Option(100, "--frames", help="Fresh frames to simulate and identify."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed of the poses, suns, altitude "
+                             "errors, noise."),
+    detector: str = typer.Option("lunanet", "--detector", help="lunanet, trinary or truth."),
+    attitude: str = typer.Option("known", "--attitude", help="known (star tracker) or unknown "
+                                 "(nadir camera, rotation about the boresight unknown)."),
+    alt_km_min: float = typer.Option(100.0, "--alt-km-min", help="Lowest altitude, km."),
+    alt_km_max: float = typer.Option(100.0, "--alt-km-max", help="Highest altitude, km."),
+    altitude_sigma_m: float = typer.Option(1000.0, "--altitude-sigma-m", help="Error of the "
+                                           "altitude given to the identifier, m (1 sigma)."),
+    brightness: float = typer.Option(1.0, "--brightness", help="Scene brightness factor."),
+    source: str = typer.Option("auto", "--source", help="auto, render or synthetic (truth "
+                               "detector only: no image)."),
+    region: str = typer.Option("held_out", "--region", help="held_out, train or any."),
+    truth_noise_px: float = typer.Option(0.75, "--truth-noise-px", help="truth detector: "
+                                         "centre noise, px."),
+    truth_false_fraction: float = typer.Option(0.2, "--truth-false-fraction", help="truth "
+                                               "detector: share of injected false rims."),
+    world: str = WorldOpt,
+    dem_dir: Path | None = DemDirOpt,
+    json_path: Path | None = JsonOpt,
+    quiet: bool = QuietOpt,
+) -> None:
+    """Lost-in-space identification quality (correct, false, refused; pose error; time) on
+    simulated frames, with no position prior."""
+    from lunanet.sim.evaluate_identification import evaluate_identification
+    from lunanet.world import make_world
+
+    preflight({"--json": json_path}, inputs=_dem_files(dem_dir))
+    kind = attitude.strip().lower()
+    if kind not in ("known", "unknown"):
+        raise ConfigError(f"--attitude takes known or unknown; got {attitude!r}")
+    payload = evaluate_identification(
+        detector=detector, frames=frames, seed=seed, world=make_world(_world_kind(world),
+                                                                      dem_dir=dem_dir),
+        brightness=brightness, source=source, region=region,
+        alt_km_range=(alt_km_min, alt_km_max), attitude_known=kind == "known",
+        altitude_sigma_m=altitude_sigma_m, truth_noise_px=truth_noise_px,
+        truth_false_fraction=truth_false_fraction, progress=not quiet,
+    )
+    write_json(json_path, payload)
+    print_table([(k, "-" if payload[k] is None else payload[k]) for k in (
+        "detector", "frame_source", "attitude_known", "frames", "frames_eligible",
+        "correct_identification_rate", "false_identification_rate", "refusal_rate",
+        "n_wrong_all", "position_error_m_median", "position_error_m_p95", "median_ms", "p90_ms",
+        "cpu_ms_median", "index_source", "index_build_s",
+    )] + _world_rows(payload), quiet)
+
+
 @app.command("navigate")
 def navigate_cmd(
     detector: str = typer.Option("lunanet", "--detector", help="lunanet, trinary or truth."),
     seed: int = typer.Option(1, "--seed", min=0, help="Trajectory seed."),
     frames: int = typer.Option(120, "--frames", help="Camera frames (dt apart)."),
-    init: str = typer.Option("truth", "--init", help="Filter start: truth or perturbed."),
+    init: str = typer.Option("truth", "--init", help="Filter start: truth, perturbed or lost "
+                             "(no state: lost-in-space identification, then the EKF)."),
     brightness: float = typer.Option(1.0, "--brightness", help="Image brightness scale."),
     config: Path | None = typer.Option(None, "--config", help="Scenario TOML."),
     plot: Path | None = typer.Option(None, "--plot", help="Write the error plot to this PNG."),
@@ -679,9 +780,21 @@ def navigate_cmd(
         from lunanet.report.plots import plot_trial
 
         plot_trial(result, plot)
-    payload = {**result.summary(), **info}
+    summary = {k: (None if isinstance(v, float) and v != v else v)  # NaN: never acquired
+               for k, v in result.summary().items()}
+    if "nav_events" in result.meta:  # a lost start, faults or recovery on
+        events = result.meta["nav_events"]
+        summary["acquired_frame"] = result.meta.get("acquired_frame")
+        summary["divergences"] = sum(e["kind"] == "divergence" for e in events)
+        summary["resets"] = sum(e["kind"] == "reset" for e in events)
+    payload = {**summary, **info,
+               "noise": cfg.filter.noise_figures(detector, cfg.world.kind, cfg.match).to_dict()}
+    if "nav_events" in result.meta:
+        payload["nav_events"] = result.meta["nav_events"]
+        payload["faults"] = result.meta.get("faults")
     write_json(json_path, payload, inputs=inputs)
-    print_table([(k, v) for k, v in result.summary().items()] + _world_rows(info), quiet)
+    print_table([(k, "-" if v is None else v) for k, v in summary.items()] + _world_rows(info),
+                quiet)
 
 
 @app.command("render")
@@ -764,13 +877,68 @@ def bench_cmd(
         typer.echo(format_table(payload))
 
 
+class _Interrupted(Exception):
+    """Carries an interruption that says what is saved (:class:`lunanet.interrupt.Interrupted`)
+    or how to go on (``resume(args) -> str``) past typer, which turns a ``KeyboardInterrupt``
+    into a bare exit 130."""
+
+    def __init__(self, exc: KeyboardInterrupt, resume: Any = None) -> None:
+        super().__init__(str(exc))
+        self.exc = exc
+        self.resume = resume
+
+
+def _command(args: list[str]) -> str:
+    import shlex
+
+    return shlex.join(["lunanet", *args])
+
+
+def _resume_hint(args: list[str]) -> str:
+    return f"run the same command again to resume: {_command(args)}"
+
+
+def _interrupted(exc: BaseException | None, args: list[str], resume: Any = None) -> int:
+    """Print one line for an interruption; return 128 + the signal number."""
+    from lunanet.interrupt import Interrupted, exit_status, received_signal, signal_name
+
+    if isinstance(exc, Interrupted) and exc.progress is not None:
+        typer.echo(exc.message(resume=_resume_hint(args)), err=True)
+        return exc.exit_status
+    signum = exc.signum if isinstance(exc, Interrupted) else \
+        (received_signal() or 2)  # SIGINT: a KeyboardInterrupt not from a signal
+    tail = f": {resume(args)}" if resume is not None else ""
+    typer.echo(f"interrupted by {signal_name(signum)}{tail}", err=True)
+    return exit_status(signum)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Console entry point: run the app, turning expected errors into one line and exit 2."""
+    """Console entry point: run the app, turning expected errors into one line and exit 2.
+
+    SIGINT, SIGTERM and SIGHUP stop a command cleanly (:func:`lunanet.interrupt.handle_signals`:
+    worker pools shut down, locks released) with one line saying what is saved and how to
+    resume, and exit 128 + the signal number (130, 143, 129)."""
+    from lunanet.interrupt import handle_signals
+
+    args = [str(a) for a in (sys.argv[1:] if argv is None else argv)]
+    with handle_signals():
+        return _main(args)
+
+
+def _main(args: list[str]) -> int:
+    from lunanet.interrupt import WorkerLostError
+
     try:
-        code = app(args=argv, standalone_mode=False)
-        if isinstance(code, int) and code:  # typer turns Ctrl-C into a returned 130
-            typer.echo("interrupted", err=True)
+        code = app(args=args, standalone_mode=False)
+        if code == 130:  # typer turns a KeyboardInterrupt (our signals too) into 130
+            return _interrupted(None, args)
+        if isinstance(code, int) and code:
             return code
+    except _Interrupted as stop:
+        return _interrupted(stop.exc, args, stop.resume)
+    except WorkerLostError as exc:
+        typer.echo(f"error: {exc.message(resume=_resume_hint(args))}", err=True)
+        return 2
     except LunaNetError as exc:
         # One line, however long the underlying message (e.g. torch's state-dict report).
         msg = " ".join(str(exc).split())
@@ -781,9 +949,8 @@ def main(argv: list[str] | None = None) -> int:
     except typer.Abort:
         typer.echo("aborted", err=True)
         return 130
-    except KeyboardInterrupt:
-        typer.echo("interrupted", err=True)
-        return 130
+    except KeyboardInterrupt as exc:
+        return _interrupted(exc, args)
     except Exception as exc:
         # Usage errors (unknown option, bad value) from typer's click layer carry show().
         if hasattr(exc, "show") and hasattr(exc, "exit_code"):

@@ -6,24 +6,40 @@ the same folder, flushed to disk and renamed over the final name (``os.replace``
 POSIX and Windows), so a reader sees either the old file or the complete new one, never a partial
 write, and an interrupted run leaves no truncated file behind.
 
+A folder that one process at a time may write (a Monte Carlo run folder) is held with
+:class:`FolderLock`: an exclusive ``flock`` on ``FOLDER/.lock`` that the kernel releases when
+the holder exits, however it ends (``kill -9`` included).
+
 Stage: none (the standard library and numpy; OpenCV only inside :func:`write_png`); any module
 may import it.
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import os
+import socket
 import tempfile
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from lunanet.errors import ConfigError
+from lunanet.errors import ConfigError, OutputError
 
-__all__ = ["atomic_write", "atomic_write_bytes", "atomic_write_text", "sha256_file", "write_png"]
+try:  # POSIX
+    import fcntl
+except ImportError:  # pragma: no cover - Windows: no lock (documented in FolderLock)
+    fcntl = None  # type: ignore[assignment]
+
+__all__ = ["FolderLock", "atomic_write", "atomic_write_bytes", "atomic_write_text",
+           "sha256_file", "write_png"]
+
+LOCK_NAME = ".lock"
+"""Name of the lock file inside a locked folder."""
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[Path], Any], *,
@@ -137,3 +153,110 @@ def write_png(path: str | os.PathLike, image: np.ndarray, *, bgr: bool = False) 
     if not ok:  # pragma: no cover - OpenCV encodes any uint8 image
         raise ConfigError(f"could not encode {path} as PNG")
     return atomic_write_bytes(path, buf.tobytes())
+
+
+class FolderLock:
+    """An exclusive lock on a folder, held by one process at a time (``flock`` on
+    ``FOLDER/.lock``).
+
+    The lock is taken with :meth:`acquire` (or ``with FolderLock(dir):``) and given back with
+    :meth:`release`, or by the kernel when the holding process ends in any way (``kill -9``
+    too): a lock never outlives its holder. The holder writes its pid, host and start time
+    into the file, so that a refused second process can name it. The file itself stays (removing
+    it would let two processes lock two different files of the same name). Advisory: only
+    processes that take the lock are kept out. Where the OS or the file system has no
+    ``flock`` (Windows; some network file systems), nothing is locked and :attr:`locked` is
+    False.
+
+    Parameters
+    ----------
+    folder : path
+        The folder; made when missing.
+    what : str
+        What holds it, for the refusal message (e.g. ``"a Monte Carlo run"``).
+
+    Attributes
+    ----------
+    acquired_at : float or None
+        When :meth:`acquire` got the lock (POSIX time, s).
+    locked : bool
+        Whether the lock is held now.
+    """
+
+    def __init__(self, folder: str | os.PathLike, *, what: str = "another process") -> None:
+        self.folder = Path(folder)
+        self.path = self.folder / LOCK_NAME
+        self.what = what
+        self.acquired_at: float | None = None
+        self.locked = False
+        self._fd: int | None = None
+
+    def holder(self) -> str:
+        """The holder's note written in the lock file (``"pid 123 on host since ..."``), or
+        ``"unknown"``."""
+        try:
+            text = self.path.read_text(errors="replace").strip()
+        except OSError:
+            return "unknown"
+        return " ".join(text.split()) or "unknown"
+
+    def acquire(self) -> FolderLock:
+        """Take the lock at once, or refuse.
+
+        Raises
+        ------
+        OutputError
+            Another process holds it (the message names its pid), or the folder cannot be
+            made or the lock file opened (read-only location, a file in the way).
+        """
+        if self._fd is not None:
+            return self
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            from lunanet.outputs import write_error
+
+            raise write_error(self.path, exc) from None
+        self.acquired_at = time.time()
+        if fcntl is not None:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                self.locked = True
+            except OSError as exc:
+                if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                    self._fd = fd  # no flock here (ENOLCK, EOPNOTSUPP): go on unlocked
+                    return self
+                os.close(fd)
+                raise OutputError(
+                    f"{self.folder} is in use by {self.what} ({self.holder()}); wait for it to "
+                    "finish or stop it, or use another --out folder"
+                ) from None
+        self._fd = fd
+        note = (f"pid {os.getpid()} on {socket.gethostname()} since "
+                f"{time.strftime('%Y-%m-%dT%H:%M:%S%z', time.localtime(self.acquired_at))}\n")
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, note.encode(), 0)
+        except OSError:  # the note is informative only
+            pass
+        return self
+
+    def release(self) -> None:
+        """Give the lock back (the kernel does it anyway when the process ends)."""
+        fd, self._fd = self._fd, None
+        if fd is None:
+            return
+        if self.locked:
+            try:
+                os.ftruncate(fd, 0)
+            except OSError:
+                pass
+        os.close(fd)  # closing the descriptor releases the flock
+        self.locked = False
+
+    def __enter__(self) -> FolderLock:
+        return self.acquire()
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()

@@ -72,6 +72,9 @@ def test_measured_models_cover_the_shipped_detectors_and_grow_with_radius():
     for m in MEASURED_REAL_CATALOG_ERROR.values():
         for src in (HEAD, POV):
             s = m.horizontal_sigma_m(np.full(3, src), r)
-            assert np.all(np.diff(s) > 0) and np.all(s > 0)
+            # never falls with the radius (the real3 LunaNet fit of the 35 Head craters it
+            # found has no radius term: a constant 1.1 km)
+            assert np.all(np.diff(s) >= 0) and np.all(s > 0)
+        assert np.all(np.diff(m.horizontal_sigma_m(np.full(3, POV), r)) > 0)
         # Head craters (>= 20 km) err more than the 5-20 km Povilaitis craters at their sizes.
         assert m.horizontal_sigma_m([HEAD], [15e3])[0] > m.horizontal_sigma_m([POV], [4e3])[0]

@@ -4,13 +4,16 @@ import dataclasses
 
 import pytest
 
+from lunanet.detect.truth import TruthDetector
 from lunanet.errors import ConfigError
 from lunanet.match import MatchConfig
 from lunanet.sim.scenario import MatchSection, ScenarioConfig, load_config
 from lunanet.sim.trial import TrajectorySetup, run_trial
 
 # Measured before [match] existed (``ScenarioConfig().digest()`` and with world "synthetic"):
-# run folders written then must keep these.
+# run folders written then must keep these where they fly the same figures. Since issue 15 the
+# default noise figures are the detectors' measured ones (part of the digest), so the
+# defaults' digests moved; a config that gives every figure the old code used keeps its digest.
 DEFAULT_DIGEST = "659c60ac53beadab0210b48ccd6ae6cccf92e72f7e6b79a8f83da5ef31b0a322"
 SYNTHETIC_DIGEST = "7e7f2fd5d1b4ac64d9c4b74bdd49bed5c0711c715a0064d060dfea3a1300e049"
 
@@ -27,7 +30,9 @@ def test_section_mirrors_match_config_less_the_noise_figures():
     noise = {"detection_sigma_px", "catalog_sigma_m"}
     mc = {f.name: f.default for f in dataclasses.fields(MatchConfig)}
     assert set(MatchSection.model_fields) == set(mc) - noise
-    assert MatchSection().model_dump() == {k: v for k, v in mc.items() if k not in noise}
+    # diameter_sigma_frac not given: the detector's measured figure (issue 15), else 0.10
+    assert MatchSection().model_dump() == {k: (None if k == "diameter_sigma_frac" else v)
+                                           for k, v in mc.items() if k not in noise}
     assert MatchSection().match_config() == MatchConfig()
 
 
@@ -40,9 +45,9 @@ def test_toml_match_value_reaches_the_navigator(tmp_path):
     # The noise figures still come from [filter] only.
     assert (m.detection_sigma_px, m.catalog_sigma_m) == (1.5, 80.0)
     assert m.vote_chi2 == MatchConfig().vote_chi2
-    # Without [match]: MatchConfig's defaults.
+    # Without [match] and [filter]: MatchConfig's defaults, the truth detector's own noise.
     base = TrajectorySetup(_toml(tmp_path, ""), 3).navigator_config("truth").match
-    assert base == MatchConfig()
+    assert base == dataclasses.replace(MatchConfig(), detection_sigma_px=TruthDetector().noise_px)
 
 
 def test_flown_trial_uses_the_match_section(tmp_path):
@@ -71,13 +76,19 @@ def test_bad_match_value_is_a_one_line_error(tmp_path, text, where):
 
 
 def test_default_digest_and_toml_are_unchanged():
-    assert ScenarioConfig().digest() == DEFAULT_DIGEST
-    assert ScenarioConfig(world="synthetic").digest() == SYNTHETIC_DIGEST
-    assert ScenarioConfig(match=MatchSection()).digest() == DEFAULT_DIGEST
+    # Measured figures in use: the digest moved, and holds them.
+    assert ScenarioConfig().digest() != DEFAULT_DIGEST
+    assert "measured_noise" not in ScenarioConfig().to_toml()
     assert "match" not in ScenarioConfig().to_toml()
+    # The old code's figures given in full (pixel 1 px, diameter 10 %, the constant landmark
+    # error; the truth detector has no measured landmark term): the old digest's form.
+    old = {"filter": {"pixel_sigma_px": 1.0}, "detectors": ("truth",), "world": "synthetic"}
+    base = ScenarioConfig(**old)
+    assert base.measured_noise_figures() == {}
+    assert ScenarioConfig(**old, match=MatchSection()).digest() == base.digest()
     # A setting that differs changes the digest; one equal to the default does not.
-    assert ScenarioConfig(match={"gate_chi2": 20.0}).digest() != DEFAULT_DIGEST
-    assert ScenarioConfig(match={"gate_chi2": 16.27}).digest() == DEFAULT_DIGEST
+    assert ScenarioConfig(**old, match={"gate_chi2": 20.0}).digest() != base.digest()
+    assert ScenarioConfig(**old, match={"gate_chi2": 16.27}).digest() == base.digest()
 
 
 def test_save_load_round_trip(tmp_path):

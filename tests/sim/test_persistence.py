@@ -237,7 +237,11 @@ def test_stale_temporaries_are_removed(tmp_path, config):
     store = RunStore(tmp_path / "run", config)
     stale = store.trials_dir / ".lunanet__b0p7__s000000.npz.abc.tmp"
     stale.write_bytes(b"half")
-    RunStore(tmp_path / "run", config)
+    old = stale.stat().st_mtime - 60
+    os.utime(stale, (old, old))
+    RunStore(tmp_path / "run", config).close()  # a reader (no lock) removes nothing
+    assert stale.exists()
+    RunStore(tmp_path / "run", config, lock=True).close()  # a run, under its lock, does
     assert not stale.exists()
 
 

@@ -123,12 +123,15 @@ def test_digest_includes_the_world_kind_and_keeps_old_digests():
     import hashlib
     import json
 
-    syn = load_config(world="synthetic")
-    real = load_config(world="real")
+    # Every noise figure in the config (issue 15: measured figures in use enter the digest).
+    given = {"detectors": ("truth",), "filter": {"pixel_sigma_px": 1.0}}
+    syn = load_config(world="synthetic", **given)
+    real = load_config(world="real", **given)
     assert syn.digest() != real.digest()
     # A run folder written before the switch hashed the config without world.kind.
     old = syn.model_dump(mode="json", exclude_none=True)
     del old["world"]["kind"]
     del old["match"]  # a [match] at its defaults is not hashed either (issue 17)
+    del old["faults"], old["recovery"]  # nor [faults] and [recovery] at theirs (issue 16)
     legacy = hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()
     assert syn.digest() == legacy

@@ -32,8 +32,9 @@ from lunanet.errors import ConfigError
 if TYPE_CHECKING:  # pragma: no cover - annotations only: importing the registry stays light
     from lunanet.camera import Ellipse
 
-__all__ = ["DETECTOR_NAMES", "detector_fingerprint", "detector_inputs_mtime", "get_detector",
-           "reads_truth", "run_detector", "uses_sun"]
+__all__ = ["DETECTOR_NAMES", "MEASURED_NOISE_FILE", "detector_fingerprint",
+           "detector_inputs_mtime", "get_detector", "measured_noise", "reads_truth",
+           "run_detector", "uses_sun"]
 
 # name -> (module, class): the factory of each detector, imported when first built.
 _FACTORIES: dict[str, tuple[str, str]] = {
@@ -69,6 +70,66 @@ def get_detector(name: str, **kwargs: Any) -> Any:
         raise ConfigError(f"unknown detector {name!r}; accepted: {', '.join(DETECTOR_NAMES)}")
     module, cls = _FACTORIES[key]
     return getattr(importlib.import_module(module), cls)(**kwargs)
+
+
+MEASURED_NOISE_FILE = "measured_noise.json"
+"""The measured measurement models of the shipped detectors, beside their weights
+(``lunanet/detect/weights/measured_noise.json``; written by ``python -m
+benchmarks.bench_noise_model --package-data ...``, each entry with its provenance)."""
+
+_NOISE_CACHE: dict[str, Any] = {}
+
+
+def _noise_table() -> dict[str, Any]:
+    if "table" not in _NOISE_CACHE:
+        from importlib.resources import files
+
+        path = files("lunanet.detect").joinpath("weights", MEASURED_NOISE_FILE)
+        try:
+            table = json.loads(path.read_text())
+        except FileNotFoundError:
+            table = {"detectors": {}}
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"the package's measured noise file {path} cannot be read: "
+                              f"{exc}; reinstall lunanet") from None
+        _NOISE_CACHE["table"] = table
+    return _NOISE_CACHE["table"]
+
+
+def measured_noise(name: str, world: str) -> dict[str, Any] | None:
+    """The measured measurement model of detector ``name`` in ``world``, or None.
+
+    For ``"lunanet"`` and ``"trinary"``: the entry of :data:`MEASURED_NOISE_FILE` (shipped
+    with the weights), measured on training-region frames of that world with the shipped
+    weights and parameters: ``pixel_sigma_px`` (per-frame centre noise per image axis, px),
+    ``landmark`` (per catalog source ``{s0_m, k_radius}``: the per-crater static offset of
+    the detected centre, m: the detector's own view of the rim in the synthetic world, plus
+    the catalog's real error in the real world), ``diameter_sigma_frac`` (detected over
+    catalog radius: root sum square of bias and spread), ``radius_bias_frac``,
+    ``sun_bias_over_r`` (mean centre offset towards the sun, fraction of the radius),
+    ``tails`` and ``provenance``. For ``"truth"``: its own noise model (``noise_px``, no
+    static offset, no bias), ``provenance.source = "TruthDetector defaults"``.
+    A copy; None when nothing was measured for that pair.
+
+    Raises
+    ------
+    ConfigError
+        Unknown detector name or world.
+    """
+    key = str(name).strip().lower()
+    if key not in _FACTORIES:
+        raise ConfigError(f"unknown detector {name!r}; accepted: {', '.join(DETECTOR_NAMES)}")
+    if world not in ("real", "synthetic"):
+        raise ConfigError(f"unknown world {world!r}; accepted: real, synthetic")
+    if key == "truth":
+        from lunanet.detect.truth import TruthDetector
+
+        t = TruthDetector()
+        return {"pixel_sigma_px": t.noise_px, "landmark": None, "diameter_sigma_frac": None,
+                "radius_bias_frac": 0.0, "sun_bias_over_r": 0.0,
+                "provenance": {"source": "TruthDetector defaults (its injected noise)"}}
+    entry = _noise_table().get("detectors", {}).get(key, {}).get(world)
+    return None if entry is None else json.loads(json.dumps(entry))
 
 
 def _plain(value: Any) -> Any:

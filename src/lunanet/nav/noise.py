@@ -1,4 +1,17 @@
-"""Catalog landmark error model: the horizontal uncertainty of each catalog crater.
+"""Measured noise models of the navigator: landmark error, centre noise, sun-ward bias.
+
+The figures a navigator runs with (:class:`NoiseFigures`) come, one source each, from the
+scenario's ``[filter]`` / ``[match]`` TOML where given, else from the detector's measured
+measurement model shipped beside its weights (``lunanet/detect/weights/measured_noise.json``,
+read by :func:`lunanet.detect.registry.measured_noise`; written by ``python -m
+benchmarks.bench_noise_model --world synthetic|real --package-data ...`` on training-region
+frames, with its provenance: command, frames, seed, weights SHA-256, renderer). Per detector
+and world it holds the per-frame centre noise (the filter's ``R``), the per-crater static
+offset of the detected centre (a landmark error: :func:`landmark_model`), the matcher's
+diameter error, the radius bias, the sun-ward centre bias (:func:`remove_sun_bias`) and the
+tail statistics. :meth:`lunanet.sim.scenario.FilterConfig.noise_figures` resolves them.
+
+Catalog landmark error model: the horizontal uncertainty of each catalog crater.
 
 A navigator that places a catalog crater as a landmark must say how far the crater it will
 *see* may lie from where the catalog puts it. That error is the catalog's own position error
@@ -38,7 +51,10 @@ from lunanet.errors import ConfigError, GeometryError
 __all__ = [
     "MEASURED_REAL_CATALOG_ERROR",
     "CatalogErrorModel",
+    "NoiseFigures",
     "SourceError",
+    "landmark_model",
+    "remove_sun_bias",
 ]
 
 
@@ -157,17 +173,138 @@ class CatalogErrorModel:
         return self.horizontal_sigma_m(catalog.source, catalog.radii_m)
 
 
-MEASURED_REAL_CATALOG_ERROR: dict[str, CatalogErrorModel] = {
+def landmark_model(measured: dict | None, world: str, catalog_sigma_m: float
+                   ) -> CatalogErrorModel | None:
+    """The landmark error model of a detector's measured entry
+    (:func:`lunanet.detect.registry.measured_noise`) in ``world``, or None (no static term
+    measured).
+
+    Real world: the measured ``landmark`` figures as they are (they hold the catalog's real
+    error and the detector's view of the real rim). Synthetic world: the detector's static
+    per-crater offset (``landmark``) added in quadrature to the world's catalog error that the
+    filter assumes, ``catalog_sigma_m`` (m): ``s0 = hypot(catalog_sigma_m, s0_det)``, ``k =
+    k_det``.
+    """
+    if not measured or not measured.get("landmark"):
+        return None
+    lm = measured["landmark"]
+    if world == "real":
+        return CatalogErrorModel.from_dict(lm)
+    return CatalogErrorModel(**{
+        s: SourceError(math.hypot(float(catalog_sigma_m), float(lm[s]["s0_m"])),
+                       float(lm[s]["k_radius"]))
+        for s in SOURCES})
+
+
+@dataclass(frozen=True)
+class NoiseFigures:
+    """The noise figures one navigator runs with, and where each came from.
+
+    Parameters
+    ----------
+    pixel_sigma_px : float
+        Per-frame detected-centre noise per image axis, px (the filter's ``R``, the matcher's
+        ``detection_sigma_px``, the bound's measurement noise).
+    catalog_error : CatalogErrorModel or None
+        Horizontal landmark error per crater (filter prior, matcher, bound); None: the
+        constant ``feature_sigma_m``.
+    feature_sigma_m : float
+        Vertical landmark error, and the horizontal one where ``catalog_error`` is None, m.
+    diameter_sigma_frac : float
+        The matcher's relative diameter error (detected against catalog).
+    accel_sigma_m_s2 : float
+        IMU noise per axis, m/s^2.
+    sun_bias_over_r : float
+        Mean offset of a detected centre towards the sun in the image, as a fraction of the
+        crater's radius (measured: LunaNet +0.02, trinary -0.01); removed from each detection
+        before matching (:func:`remove_sun_bias`). 0: none.
+    sources : dict
+        Per figure, where it came from (``"config [filter] pixel_sigma_px"``, ``"measured
+        lunanet/synthetic (lunanet/detect/weights/measured_noise.json)"``, ``"default"``).
+    provenance : dict or None
+        The measured entry's provenance (command, frames, seed, weights SHA-256), if used.
+    """
+
+    pixel_sigma_px: float
+    catalog_error: CatalogErrorModel | None
+    feature_sigma_m: float
+    diameter_sigma_frac: float
+    accel_sigma_m_s2: float
+    sources: dict
+    provenance: dict | None = None
+    sun_bias_over_r: float = 0.0
+
+    def to_dict(self) -> dict:
+        """JSON form (what ``navigate`` and ``montecarlo`` record under ``noise``)."""
+        return {
+            "pixel_sigma_px": self.pixel_sigma_px,
+            "catalog_error": None if self.catalog_error is None else self.catalog_error.to_dict(),
+            "feature_sigma_m": self.feature_sigma_m,
+            "diameter_sigma_frac": self.diameter_sigma_frac,
+            "accel_sigma_m_s2": self.accel_sigma_m_s2,
+            "sun_bias_over_r": self.sun_bias_over_r,
+            "sources": dict(self.sources),
+            "provenance": self.provenance,
+        }
+
+
+def remove_sun_bias(detections: Any, bias_over_r: float, sun_azimuth_image_rad: float | None
+                    ) -> list:
+    """Detections with their mean sun-ward centre offset removed.
+
+    A detector that finds the lit or the shadowed side of a rim more strongly moves every
+    centre along the sun direction by about the same fraction of the radius in a frame: a
+    bias common to all the craters of a frame, which no per-crater noise can describe and
+    which shifts the position fix along the sun (measured on training frames: LunaNet +0.025 R,
+    trinary -0.012 R in the synthetic world, ``benchmarks/bench_noise_model.py``). Each centre
+    moves by ``-bias_over_r * sqrt(a b)`` px along ``(cos phi, sin phi)``.
+
+    Parameters
+    ----------
+    detections : sequence of lunanet.camera.Ellipse
+    bias_over_r : float
+        Mean offset towards the sun over the radius (dimensionless).
+    sun_azimuth_image_rad : float or None
+        Direction towards the sun in the image, rad from +x towards +y; None: unchanged.
+    """
+    from dataclasses import replace as _replace
+
+    dets = list(detections)
+    if not bias_over_r or sun_azimuth_image_rad is None or not dets:
+        return dets
+    c, s = math.cos(float(sun_azimuth_image_rad)), math.sin(float(sun_azimuth_image_rad))
+    b = float(bias_over_r)
+    return [_replace(d, x=d.x - b * d.radius * c, y=d.y - b * d.radius * s) for d in dets]
+
+
+def _measured_real_catalog_error() -> dict[str, CatalogErrorModel]:
+    from lunanet.detect.registry import measured_noise
+
+    out = dict(_RUN4_REAL_CATALOG_ERROR)
+    for det in ("lunanet", "trinary"):
+        model = landmark_model(measured_noise(det, "real"), "real", 100.0)
+        if model is not None:
+            out[det] = model
+    return out
+
+
+_RUN4_REAL_CATALOG_ERROR: dict[str, CatalogErrorModel] = {
     "lunanet": CatalogErrorModel(SourceError(1000.0, 0.058), SourceError(140.0, 0.067)),
     "trinary": CatalogErrorModel(SourceError(0.0, 0.096), SourceError(180.0, 0.071)),
 }
+# The first fit (run4 LunaNet weights), kept only as the fallback of a package without its
+# measured_noise.json; the shipped figures are that file's.
+
+MEASURED_REAL_CATALOG_ERROR: dict[str, CatalogErrorModel] = _measured_real_catalog_error()
 """Landmark error of the shipped detectors in the real world (GLD100 terrain), by detector
 name: catalog error plus the detector's view of the real rim, per source ``(s0_m, k_radius)``.
 
-Fitted by ``python -m benchmarks.bench_noise_model`` (``benchmarks/results/noise_model_real.json``:
-400 training-region frames, 80-120 km, brightness 1.0, shipped LunaNet weights and the
-default trinary parameters; maximum likelihood with 99.9 % clipping, 2-5 % of the craters
-clipped; 1-sigma fit errors in brackets):
+Read from the package's ``lunanet/detect/weights/measured_noise.json`` (the ``landmark``
+figures of each detector's ``real`` entry, with its provenance: the shipped weights' SHA-256,
+command, frames, seed). The first fit, with the earlier run4 weights, was
+(``benchmarks/results/noise_model_real.json``: 400 training-region frames, 80-120 km,
+brightness 1.0, the default trinary parameters; maximum likelihood with 99.9 % clipping, 2-5 %
+of the craters clipped; 1-sigma fit errors in brackets):
 
 ========  ==============================  ===============================
 detector  head2010 (77 / 127 craters)     povilaitis2018 (785 / 823)

@@ -212,6 +212,9 @@ def build_summary(config: ScenarioConfig, trials: Sequence[TrialResult]) -> dict
         "standard_brightness": standard_brightness(config.brightness),
         "init": config.init,
         "world": config.world.kind,
+        # the noise figures each detector's navigator used, and where each came from
+        "noise": {d: config.filter.noise_figures(d, config.world.kind, config.match).to_dict()
+                  for d in config.detectors},
         "trials": len(trials),
         "runs": runs,
         "comparisons": _comparisons(runs),

@@ -1,4 +1,4 @@
-"""Monte Carlo runs of the closed loop: local (joblib) or distributed (dask), resumable.
+"""Monte Carlo runs of the closed loop: local (loky processes) or distributed (dask), resumable.
 
 The unit of work is one trajectory seed with every (detector, brightness) combination of the
 run still to do: the trajectory, the world and the rendered radiance are shared by all of them
@@ -13,12 +13,23 @@ for a run interrupted and resumed any number of times. Every trial records the f
 the detector that made it (:func:`detector_fingerprints`); resuming a folder whose trials were
 made by another detector model (e.g. after ``lunanet train --export`` replaced the weights) is
 refused with a :class:`ConfigError`, never mixed.
+
+Interruptions (:mod:`lunanet.interrupt`): the run holds its folder's lock
+(``DIR/.lock``) while it runs, so a second run into the same folder is refused at once. Local
+workers are the processes of a loky executor owned by the run: they die with the main process
+even after ``kill -9`` (:func:`lunanet.interrupt.guard_worker`), and any way out of the run
+other than success (a signal, an error, a dead worker) kills them before the exception goes on;
+none outlives the call. A signal becomes :class:`lunanet.interrupt.Interrupted` and a dead worker
+:class:`lunanet.interrupt.WorkerLostError`, both saying how many trials are saved and how to
+resume.
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import re
+import signal
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -26,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from lunanet.errors import ConfigError, LunaNetError
+from lunanet.interrupt import Interrupted, RunProgress, WorkerLostError, received_signal
 from lunanet.sim.persistence import RunStore, TrialKey, trial_key
 from lunanet.sim.results import TrialResult
 from lunanet.sim.scenario import ScenarioConfig, load_config
@@ -207,7 +219,8 @@ def run_montecarlo(
         Run folder. Finished trials already in it are not run again; damaged ones (failed
         checksum, truncated) are run again. A folder holding another config is refused.
     workers
-        Local worker processes (joblib); 1 runs in this process. Ignored with ``scheduler``.
+        Local worker processes (a loky executor owned by the call, the engine under joblib);
+        1 runs in this process. Ignored with ``scheduler``.
     scheduler
         A dask.distributed scheduler address (``"tcp://host:8786"``) or a ``Client``; the
         trials then run on that cluster. A client passed in is left open.
@@ -234,39 +247,46 @@ def run_montecarlo(
     ConfigError
         ``out_dir`` holds a run of another config or trials of another detector model (other
         weights or settings), ``workers < 1``, or the scheduler cannot be reached.
-    KeyboardInterrupt
-        Passed on; trials finished before it are saved and a new call resumes after them.
+    OutputError
+        Another run holds ``out_dir`` (its lock; the message names the pid).
+    lunanet.interrupt.Interrupted
+        A signal or ``KeyboardInterrupt`` stopped the run (a ``KeyboardInterrupt``, saying how
+        many trials are saved). Trials finished before it are saved and a new call resumes
+        after them; the local workers are gone before it is raised.
+    lunanet.interrupt.WorkerLostError
+        A worker process died (killed, out of memory, a native crash) or a dask cluster gave up
+        on a task (``KilledWorker``); the same holds for the saved trials and the workers.
     """
     if trial_fn is not None and group_fn is not None:
         raise ValueError("give trial_fn or group_fn, not both")
     if int(workers) < 1:
         raise ConfigError(f"workers must be at least 1; got {workers}")
     start = time.perf_counter()
-    changed_at: dict[str, float | None] = {}
-    if fingerprints is None and trial_fn is None and group_fn is None:
-        fingerprints, changed_at = detector_fingerprints(config)
-    store = RunStore(out_dir, config, fingerprints=fingerprints, changed_at=changed_at)
-    done, damaged = store.scan()
-    for key, reason in damaged.items():
-        log.warning("trial %s is damaged (%s); running it again", key, reason)
-        store.discard(key)
-    all_keys = store.keys()
-    todo = [k for k in all_keys if k not in done]
-    if todo:
-        if group_fn is None:
-            group_fn = group_from_trial_fn(trial_fn) if trial_fn is not None else \
-                _default_group_fn()
-        tasks = _plan(config, todo)
-        by_seed = {t.seed: t for t in tasks}
-        bar = _progress(len(all_keys), len(done), enabled=progress)
-        stream = _execute(group_fn, config, tasks, int(workers), scheduler)
-        try:
-            for seed, results in stream:
-                _accept(store, by_seed[seed], results, all_keys, bar)
-        finally:
-            stream.close()  # stops the pool / cancels the futures still pending
-            bar.close()
-    trials = tuple(store.load_all())
+    RunStore.check_config(config)
+    lock = RunStore.folder_lock(out_dir).acquire()  # a second run is refused before any work
+    try:
+        changed_at: dict[str, float | None] = {}
+        if fingerprints is None and trial_fn is None and group_fn is None:
+            fingerprints, changed_at = detector_fingerprints(config)
+        store = RunStore(out_dir, config, fingerprints=fingerprints, changed_at=changed_at,
+                         lock=lock)
+    except BaseException:
+        lock.release()
+        raise
+    with store:
+        done, damaged = store.scan()
+        for key, reason in damaged.items():
+            log.warning("trial %s is damaged (%s); running it again", key, reason)
+            store.discard(key)
+        all_keys = store.keys()
+        todo = [k for k in all_keys if k not in done]
+        if todo:
+            if group_fn is None:
+                group_fn = group_from_trial_fn(trial_fn) if trial_fn is not None else \
+                    _default_group_fn()
+            _run_tasks(store, group_fn, config, _plan(config, todo), all_keys, len(done),
+                       int(workers), scheduler, progress)
+        trials = tuple(store.load_all())
     return MonteCarloRun(
         config=config,
         out_dir=Path(out_dir),
@@ -276,6 +296,61 @@ def run_montecarlo(
         rerun=dict(damaged),
         wall_s=time.perf_counter() - start,
     )
+
+
+def _run_tasks(store: RunStore, group_fn: GroupFn, config: ScenarioConfig, tasks: list[_Task],
+               all_keys: list[TrialKey], n_done: int, workers: int, scheduler: Any,
+               progress: bool) -> None:
+    """Compute the tasks and save their trials; turn an interruption or a dead worker into
+    :class:`Interrupted` / :class:`WorkerLostError` once the pool is shut down."""
+    by_seed = {t.seed: t for t in tasks}
+    bar = _progress(len(all_keys), n_done, enabled=progress)
+    stream = _execute(group_fn, config, tasks, workers, scheduler)
+
+    def state() -> RunProgress:  # trials committed (JSON marker written), counted on disk
+        saved = sum(1 for k in all_keys if store.paths(k)[0].is_file())
+        return RunProgress(saved=saved, total=len(all_keys), out_dir=store.out_dir)
+
+    try:
+        for seed, results in stream:
+            _accept(store, by_seed[seed], results, all_keys, bar)
+    except KeyboardInterrupt as exc:
+        signum = exc.signum if isinstance(exc, Interrupted) else \
+            (received_signal() or signal.SIGINT)
+        raise Interrupted(signum, state()) from None
+    except Exception as exc:
+        what = _worker_loss(exc)
+        if what is None:
+            raise
+        signum = received_signal()
+        if signum is not None:  # the signal reached the workers too (timeout, SLURM, Ctrl-C)
+            raise Interrupted(signum, state()) from None
+        raise WorkerLostError(what, state()) from None
+    finally:
+        stream.close()  # kills the local workers / cancels the futures still pending
+        bar.close()
+
+
+_EXIT_CODES = re.compile(r"exit codes? of the workers (?:are|is) \{([^}]*)\}")
+
+
+def _worker_loss(exc: BaseException) -> str | None:
+    """What happened, when ``exc`` says that a worker process died; else None."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    if isinstance(exc, BrokenProcessPool):
+        m = _EXIT_CODES.search(str(exc))
+        codes = m.group(1).strip() if m else ""
+        why = f"exit code {codes}" if codes else "no exit code"
+        if "SIGKILL" in codes or "-9" in codes:
+            why += ": killed, often by the out-of-memory killer; fewer --workers use less memory"
+        elif "SIGSEGV" in codes or "SIGBUS" in codes or "SIGABRT" in codes:
+            why += ": a crash in native code"
+        return f"a worker process was terminated abruptly ({why})"
+    if type(exc).__name__ == "KilledWorker":  # dask.distributed
+        detail = " ".join(str(exc).split())[:300]
+        return f"the dask cluster gave up on a task whose workers kept dying ({detail})"
+    return None
 
 
 def _progress(total: int, initial: int, *, enabled: bool):
@@ -311,10 +386,83 @@ def _execute(group_fn: GroupFn, config: ScenarioConfig, tasks: list[_Task], work
         for task in tasks:
             yield _run_task(group_fn, config, task)
     else:
-        from joblib import Parallel, delayed
+        yield from _execute_local(group_fn, config, tasks, min(workers, len(tasks)))
 
-        parallel = Parallel(n_jobs=min(workers, len(tasks)), return_as="generator_unordered")
-        yield from parallel(delayed(_run_task)(group_fn, config, t) for t in tasks)
+
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+                "BLIS_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "NUMBA_NUM_THREADS",
+                "NUMEXPR_NUM_THREADS")
+"""Thread-pool sizes set in the workers (cores / workers unless set here), as joblib does."""
+
+
+def _start_quiet_resource_trackers() -> None:
+    """Start loky's and multiprocessing's resource-tracker processes with their leak warnings
+    off (no-op when they run already). They remove the semaphores of workers killed by an
+    interruption, and would print a multi-line warning about it after the run's one-line
+    message."""
+    from multiprocessing import resource_tracker as mp_tracker
+
+    from joblib.externals.loky.backend import resource_tracker as loky_tracker
+
+    old = os.environ.get("PYTHONWARNINGS")
+    os.environ["PYTHONWARNINGS"] = ",".join(
+        [w for w in (old, "ignore:resource_tracker:UserWarning") if w])
+    try:
+        loky_tracker.ensure_running()
+        mp_tracker.ensure_running()
+    finally:
+        if old is None:
+            os.environ.pop("PYTHONWARNINGS", None)
+        else:
+            os.environ["PYTHONWARNINGS"] = old
+
+
+def _execute_local(group_fn: GroupFn, config: ScenarioConfig, tasks: list[_Task], n: int):
+    """The tasks on ``n`` local worker processes (a loky executor owned by this run).
+
+    The workers run :func:`lunanet.interrupt.guard_worker` first (they die with this process,
+    even after ``kill -9``). When the generator ends in any way but success (closed early, an
+    exception, a signal), the workers are killed before it returns; after success they are
+    joined: no worker outlives the run.
+    """
+    from concurrent.futures import FIRST_COMPLETED, wait
+
+    from joblib.externals.loky import ProcessPoolExecutor, cpu_count
+
+    from lunanet.interrupt import critical, guard_worker
+
+    threads = str(max(1, cpu_count() // n))
+    env = {v: os.environ.get(v, threads) for v in _THREAD_VARS}
+    with critical():  # a signal here is raised once the pool is whole
+        _start_quiet_resource_trackers()
+        executor = ProcessPoolExecutor(max_workers=n, initializer=guard_worker,
+                                       initargs=(os.getpid(),), env=env)
+    queued = iter(tasks)
+    running: set = set()
+
+    def submit_next() -> None:
+        task = next(queued, None)
+        if task is not None:
+            with critical():  # a submit may start workers and the manager thread
+                running.add(executor.submit(_run_task, group_fn, config, task))
+
+    # At most n tasks in flight: nothing waits in the executor's queue, so an interruption
+    # loses only the tasks being computed (and loky's shutdown finds no queued work).
+    finished = False
+    try:
+        for _ in range(n):
+            submit_next()
+        while running:
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in done:
+                running.discard(future)
+                result = future.result()
+                submit_next()
+                yield result
+        finished = True
+    finally:
+        with critical():
+            executor.shutdown(wait=True, kill_workers=not finished)
 
 
 def _execute_dask(group_fn: GroupFn, config: ScenarioConfig, tasks: list[_Task], scheduler: Any):

@@ -24,6 +24,13 @@ disk and renamed over the final name (:func:`lunanet.files.atomic_write_bytes`, 
 here; ``os.replace`` is atomic on POSIX and Windows), the .npz first and the JSON last, so the
 JSON is the commit marker: a run killed at any instant leaves either a finished trial or one
 that is detected as unfinished and run again.
+
+A store opened with ``lock=True`` (what :func:`lunanet.sim.montecarlo.run_montecarlo` does)
+holds ``DIR/.lock`` (:class:`lunanet.files.FolderLock`) from before it reads the config until
+:meth:`RunStore.close`: a second run into the same folder is refused at once, naming the
+holder's pid, instead of doing all the work again beside the first. Only a locked store removes
+temporary files left by a killed run, and only those older than its lock: never a file that
+another writer is about to rename.
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import os
 import tomllib
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -39,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from lunanet.errors import ConfigError
-from lunanet.files import atomic_write_bytes
+from lunanet.files import FolderLock, atomic_write_bytes
 from lunanet.sim.results import TrialResult
 from lunanet.sim.scenario import ScenarioConfig, load_config
 
@@ -174,18 +182,42 @@ class RunStore:
         Detector name -> when its input files last changed (POSIX s, e.g. the weights file's
         mtime). A trial record without a fingerprint (written before they were recorded) is
         accepted for a detector that is not in it, or was written after that time.
+    lock
+        Hold ``out_dir/.lock`` until :meth:`close` (a run that writes trials): taken before the
+        config is read, so that two runs never both start in one folder; then the temporary
+        files older than the lock (left by a killed run) are removed. A
+        :class:`~lunanet.files.FolderLock` of ``out_dir`` already acquired is taken over (and
+        released by :meth:`close`). False (reports, readers): no lock, nothing removed.
 
     Raises
     ------
     ConfigError
         The folder holds a run of another configuration, or its ``config.toml`` is unreadable.
+    OutputError
+        ``lock`` and another process holds the folder's lock (the message names its pid).
     """
 
     def __init__(self, out_dir: str | Path, config: ScenarioConfig, *,
                  fingerprints: Mapping[str, str] | None = None,
-                 changed_at: Mapping[str, float | None] | None = None) -> None:
+                 changed_at: Mapping[str, float | None] | None = None,
+                 lock: bool | FolderLock = False) -> None:
         self.out_dir = Path(out_dir)
-        _check_valid(config)  # before anything is read or written in the folder
+        self._lock: FolderLock | None = lock if isinstance(lock, FolderLock) else None
+        try:
+            _check_valid(config)  # before anything is read or written in the folder
+        except BaseException:
+            self.close()
+            raise
+        if lock is True:
+            self._lock = self.folder_lock(self.out_dir).acquire()
+        try:
+            self._open(config, fingerprints, changed_at)
+        except BaseException:
+            self.close()
+            raise
+
+    def _open(self, config: ScenarioConfig, fingerprints: Mapping[str, str] | None,
+              changed_at: Mapping[str, float | None] | None) -> None:
         self.config = config
         self.fingerprints = None if fingerprints is None else \
             {str(k): str(v) for k, v in fingerprints.items()}
@@ -211,7 +243,38 @@ class RunStore:
         if existing is None:
             text = f"{_DIGEST_PREFIX}{self.digest}\n" + config.to_toml()
             atomic_write_bytes(self.config_path(self.out_dir), text.encode())
-        self._remove_stale_temporaries()
+        if self._lock is not None:
+            self._remove_stale_temporaries(self._lock.acquired_at)
+
+    # -- lock ---------------------------------------------------------------------------------
+
+    @staticmethod
+    def check_config(config: ScenarioConfig) -> None:
+        """Refuse (:class:`ConfigError`) a config that would not read back from its own
+        ``config.toml``; what the constructor checks before it touches the folder."""
+        _check_valid(config)
+
+    @staticmethod
+    def folder_lock(out_dir: str | Path) -> FolderLock:
+        """The (not yet acquired) lock of a run folder: ``out_dir/.lock``."""
+        return FolderLock(out_dir, what="another Monte Carlo run")
+
+    @property
+    def locked(self) -> bool:
+        """Whether this store holds the folder's lock."""
+        return self._lock is not None and self._lock.locked
+
+    def close(self) -> None:
+        """Give back the folder's lock (if held); the store can still be read."""
+        lock, self._lock = self._lock, None
+        if lock is not None:
+            lock.release()
+
+    def __enter__(self) -> RunStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     # -- config -------------------------------------------------------------------------------
 
@@ -438,6 +501,16 @@ class RunStore:
             )
         return [done[k] for k in self.keys()]
 
-    def _remove_stale_temporaries(self) -> None:
-        for tmp in self.trials_dir.glob(".*.tmp"):
-            tmp.unlink(missing_ok=True)
+    def _remove_stale_temporaries(self, before: float | None) -> None:
+        """Remove the temporary files of writes that never finished (a killed run), in the
+        folder and in ``trials/``: only files last changed before ``before`` (POSIX s; the
+        lock's time), so that no write in progress loses its file. Called under the lock."""
+        if before is None:
+            return
+        for folder in (self.out_dir, self.trials_dir):
+            for tmp in folder.glob(".*.tmp"):
+                try:
+                    if tmp.is_file() and not tmp.is_symlink() and os.lstat(tmp).st_mtime < before:
+                        tmp.unlink()
+                except OSError:  # gone meanwhile, or not ours to remove: leave it
+                    pass

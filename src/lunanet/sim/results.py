@@ -94,7 +94,12 @@ class TrialResult:
 
     @property
     def nees_mean(self) -> float:
-        return float(np.mean(self.nees))
+        """Mean NEES over the frames with a state (a lost start has none, NaN, before it
+        acquires; NaN when no frame has one)."""
+        finite = np.isfinite(self.nees)
+        if finite.all():
+            return float(np.mean(self.nees))
+        return float(np.mean(self.nees[finite])) if finite.any() else float("nan")
 
     def summary(self) -> dict:
         """Scalar figures of the trial (the ``lunanet navigate`` JSON keys)."""

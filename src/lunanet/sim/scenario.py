@@ -4,7 +4,10 @@ Defaults are the architecture's default scenario (``ARCHITECTURE.md``): 80-120 k
 orbits, 120 frames at 2.5 s, a 256x256 70-degree nadir camera, sun elevation 15-45 degrees,
 IMU noise 0.1 m/s^2 per axis, catalog error 100 m / 5 %, and both filter starts.
 Loaded from and saved to TOML. The navigator's noise figures (detection pixel noise, catalog
-landmark error) each come from one field of ``[filter]`` (:class:`FilterConfig`).
+landmark error, sun-ward centre bias; the matcher's diameter error in ``[match]``) each come
+from one field of ``[filter]`` (:class:`FilterConfig`) where given, else from the detector's
+measured model shipped with it (:meth:`FilterConfig.noise_figures` says which and where from;
+figures taken from the measurement are part of :meth:`ScenarioConfig.digest`).
 
 The world is the real one by default (``[world] kind = "real"``, or the shorthand
 ``world = "real"``): the GLD100 terrain of :func:`lunanet.render.dem.load_dem` (``dem_dir``,
@@ -16,6 +19,14 @@ the real world carries the catalogs' real errors.
 Run folders written before the world switch hold no ``world.kind``; they were synthetic, and
 :meth:`ScenarioConfig.digest` leaves ``kind = "synthetic"`` out so that their digests still
 match (``load_config(..., missing_world_kind="synthetic")`` reads them).
+
+``[faults]`` (:class:`FaultsConfig`) injects faults into the loop (spurious detections, missed
+frames, saturated or blank images, IMU spikes, shifted catalog entries, attitude errors;
+:mod:`lunanet.sim.faults`), and ``[recovery]`` (:class:`RecoveryConfig`) sets the navigator's
+divergence detection, re-acquisition and lost-in-space start (``init = "lost"``). Like
+``[match]``, both are left out of the digest and of the saved TOML at their defaults (faults
+off; recovery on only for a lost start or with faults), so older configs keep their digests
+and their results bit for bit.
 
 ``[match]`` (:class:`MatchSection`) holds the crater matcher's non-noise settings (gates,
 RANSAC, prediction margins; :class:`lunanet.match.MatchConfig`); its noise figures come from
@@ -40,14 +51,18 @@ from lunanet.errors import ConfigError
 
 if TYPE_CHECKING:
     from lunanet.match import MatchConfig
-    from lunanet.nav.noise import CatalogErrorModel
+    from lunanet.nav.navigator import NavigatorConfig
+    from lunanet.nav.noise import CatalogErrorModel, NoiseFigures
 
 __all__ = [
     "CameraConfig",
     "CatalogErrorConfig",
+    "FaultsConfig",
     "FilterConfig",
+    "INIT_KINDS",
     "MatchSection",
     "OrbitConfig",
+    "RecoveryConfig",
     "ScenarioConfig",
     "SourceErrorConfig",
     "SunConfig",
@@ -58,6 +73,7 @@ __all__ = [
 ]
 
 WORLD_KINDS = ("real", "synthetic")
+INIT_KINDS = ("truth", "perturbed", "lost")
 
 MAX_DT_S = 60.0
 """Longest accepted time between frames, s (``dt_s``; the navigator's own limit,
@@ -165,10 +181,14 @@ _SOURCES = ("head2010", "povilaitis2018")  # lunanet.catalog.SOURCES (not import
 class FilterConfig(_Model):
     """EKF noises and start. ``perturbed`` starts 1 km and 1 m/s per axis off (1-sigma draws).
 
-    One source for each noise figure of the navigator (filter, matcher and bound):
+    One source for each noise figure of the navigator (filter, matcher and bound); a figure
+    not given here is the detector's measured one (:func:`lunanet.detect.registry.
+    measured_noise`, shipped with its weights), and :meth:`noise_figures` says which was used
+    and where it came from:
 
-    * ``pixel_sigma_px``: a detected centre's error per image axis (the filter's measurement
-      noise and the matcher's ``detection_sigma_px``);
+    * ``pixel_sigma_px``: a detected centre's per-frame error per image axis (the filter's
+      measurement noise, the matcher's ``detection_sigma_px``, the bound's); ``None`` (not
+      given): the detector's measured figure, else 1 px;
     * ``feature_sigma_m``: a catalog landmark's vertical error, and its horizontal error
       wherever no ``catalog_error`` model applies (the filter's prior and the matcher's
       ``catalog_sigma_m``);
@@ -176,17 +196,27 @@ class FilterConfig(_Model):
       (:class:`lunanet.nav.noise.CatalogErrorModel`, ``sqrt(s0^2 + (k R)^2)`` per source),
       keyed by detector name or ``"default"`` (any other detector). A table with the source
       names directly (``[filter.catalog_error] head2010 = {s0_m = .., k_radius = ..}``) is
-      the ``"default"`` entry. ``None`` (not given): in the real world the measured figures
-      of :data:`lunanet.nav.noise.MEASURED_REAL_CATALOG_ERROR` for the detectors it holds,
-      else (the truth detector, the synthetic world) the constant ``feature_sigma_m``.
+      the ``"default"`` entry. ``None`` (not given): the detector's measured landmark error
+      (:func:`lunanet.nav.noise.landmark_model`): in the real world the measured figures of
+      :data:`lunanet.nav.noise.MEASURED_REAL_CATALOG_ERROR`, in the synthetic world the
+      detector's own per-crater offset added to ``feature_sigma_m``; for a detector with none
+      measured (the truth detector) the constant ``feature_sigma_m``.
+
+    * ``sun_bias_over_r``: the detector's mean centre offset towards the sun, as a fraction of
+      the radius, removed from every detection before matching
+      (:func:`lunanet.nav.noise.remove_sun_bias`); ``None``: the measured figure; 0: none.
+
+    The matcher's diameter error is ``[match] diameter_sigma_frac`` (:class:`MatchSection`),
+    likewise the detector's measured figure when not given.
     """
 
     accel_sigma_m_s2: float = _finite(0.1, gt=0.0)
-    pixel_sigma_px: float = _finite(1.0, gt=0.0)
+    pixel_sigma_px: float | None = _finite(None, gt=0.0)
     feature_sigma_m: float = _finite(100.0, gt=0.0)
     init_position_sigma_m: float = _finite(1000.0, gt=0.0)
     init_velocity_sigma_m_s: float = _finite(1.0, gt=0.0)
     catalog_error: dict[str, CatalogErrorConfig] | None = None
+    sun_bias_over_r: float | None = _finite(None, ge=-0.5, le=0.5)
 
     @field_validator("catalog_error", mode="before")
     @classmethod
@@ -215,11 +245,95 @@ class FilterConfig(_Model):
             entry = self.catalog_error.get(detector or "", self.catalog_error.get("default"))
             if entry is not None:
                 return entry.model()
-        from lunanet.nav.noise import MEASURED_REAL_CATALOG_ERROR
+        from lunanet.nav.noise import MEASURED_REAL_CATALOG_ERROR, landmark_model
 
         if world_kind == "real" and detector in MEASURED_REAL_CATALOG_ERROR:
             return MEASURED_REAL_CATALOG_ERROR[detector]
+        if world_kind == "synthetic" and detector in DETECTOR_NAMES:
+            return landmark_model(_measured(detector, world_kind), world_kind,
+                                  self.feature_sigma_m)
         return None
+
+    def noise_figures(self, detector: str | None, world_kind: str,
+                      match: MatchSection | None = None) -> NoiseFigures:
+        """Every noise figure the navigator of ``detector`` uses in a world of ``world_kind``,
+        with where each came from (:class:`lunanet.nav.noise.NoiseFigures`; see the class
+        docstring for the order: this table, else the detector's measured figure, else the
+        built-in default). ``match``: the ``[match]`` section (its ``diameter_sigma_frac``)."""
+        from lunanet.nav.noise import NoiseFigures
+
+        measured = _measured(detector, world_kind) if detector in DETECTOR_NAMES else None
+        where = f"measured {detector}/{world_kind} (lunanet/detect/weights/measured_noise.json)"
+        if detector == "truth":
+            where = "the truth detector's own injected noise (TruthDetector defaults)"
+        sources = {}
+        if self.pixel_sigma_px is not None:
+            pixel, sources["pixel_sigma_px"] = self.pixel_sigma_px, "config [filter]"
+        elif measured and measured.get("pixel_sigma_px"):
+            pixel, sources["pixel_sigma_px"] = float(measured["pixel_sigma_px"]), where
+        else:
+            pixel, sources["pixel_sigma_px"] = 1.0, "default (1 px; nothing measured)"
+        model = self.catalog_error_model(detector, world_kind)
+        if self.catalog_error is not None and model is not None:
+            sources["catalog_error"] = "config [filter.catalog_error]"
+        elif model is not None:
+            sources["catalog_error"] = where + (" + [filter] feature_sigma_m"
+                                                if world_kind == "synthetic" else "")
+        else:
+            sources["catalog_error"] = "constant [filter] feature_sigma_m"
+        sources["feature_sigma_m"] = sources["accel_sigma_m_s2"] = "[filter]"
+        dfrac = None if match is None else match.diameter_sigma_frac
+        if dfrac is not None:
+            sources["diameter_sigma_frac"] = "config [match]"
+        elif measured and measured.get("diameter_sigma_frac"):
+            dfrac, sources["diameter_sigma_frac"] = float(measured["diameter_sigma_frac"]), where
+        else:
+            dfrac, sources["diameter_sigma_frac"] = DEFAULT_DIAMETER_SIGMA_FRAC, "default"
+        if self.sun_bias_over_r is not None:
+            sun, sources["sun_bias_over_r"] = self.sun_bias_over_r, "config [filter]"
+        elif measured and measured.get("sun_bias_over_r") is not None:
+            sun, sources["sun_bias_over_r"] = float(measured["sun_bias_over_r"]), where
+        else:
+            sun, sources["sun_bias_over_r"] = 0.0, "default (none)"
+        used = any(v.startswith(where) for v in sources.values())
+        return NoiseFigures(pixel_sigma_px=float(pixel), catalog_error=model,
+                            sun_bias_over_r=float(sun),
+                            feature_sigma_m=self.feature_sigma_m,
+                            diameter_sigma_frac=float(dfrac),
+                            accel_sigma_m_s2=self.accel_sigma_m_s2, sources=sources,
+                            provenance=(measured or {}).get("provenance") if used else None)
+
+    def navigator_config(self, detector: str | None, world_kind: str,
+                         match: MatchSection | None = None) -> NavigatorConfig:
+        """The :class:`lunanet.nav.navigator.NavigatorConfig` of ``detector``: every noise
+        figure from :meth:`noise_figures` (filter, matcher and, through the trial, the bound),
+        the matcher's other settings from ``match`` (``[match]``)."""
+        from lunanet.nav.ekf import EKFConfig
+        from lunanet.nav.navigator import NavigatorConfig
+
+        n = self.noise_figures(detector, world_kind, match)
+        match = MatchSection() if match is None else match
+        return NavigatorConfig(
+            ekf=EKFConfig(accel_sigma_m_s2=n.accel_sigma_m_s2, pixel_sigma_px=n.pixel_sigma_px,
+                          feature_sigma_horizontal_m=n.feature_sigma_m,
+                          feature_sigma_vertical_m=n.feature_sigma_m),
+            match=match.match_config(detection_sigma_px=n.pixel_sigma_px,
+                                     catalog_sigma_m=n.feature_sigma_m,
+                                     diameter_sigma_frac=n.diameter_sigma_frac),
+            init_position_sigma_m=self.init_position_sigma_m,
+            init_velocity_sigma_m_s=self.init_velocity_sigma_m_s,
+            catalog_error=n.catalog_error,
+        )
+
+
+DEFAULT_DIAMETER_SIGMA_FRAC = 0.10
+"""The matcher's relative diameter error where neither ``[match]`` nor a measurement gives one."""
+
+
+def _measured(detector: str | None, world_kind: str) -> dict | None:
+    from lunanet.detect.registry import measured_noise
+
+    return measured_noise(detector, world_kind) if detector in DETECTOR_NAMES else None
 
 
 class MatchSection(_Model):
@@ -228,10 +342,12 @@ class MatchSection(_Model):
     Mirrors :class:`lunanet.match.MatchConfig` (see it for each field's meaning and unit),
     with its defaults and its checks, less ``detection_sigma_px`` and ``catalog_sigma_m``:
     those come from ``[filter]`` (``pixel_sigma_px``, ``feature_sigma_m``), the one source of
-    every noise figure of the navigator. :meth:`match_config` builds the MatchConfig.
+    every noise figure of the navigator. ``diameter_sigma_frac`` not given (``None``): the
+    detector's measured figure (:meth:`FilterConfig.noise_figures`), else 0.10.
+    :meth:`match_config` builds the MatchConfig.
     """
 
-    diameter_sigma_frac: float = _finite(default=0.10, gt=0.0)
+    diameter_sigma_frac: float | None = _finite(default=None, gt=0.0)
     diameter_sigma_px: float = _finite(default=1.0, gt=0.0)
     diameter_weight: float = _finite(default=1.0, gt=0.0)
     gate_chi2: float = _finite(default=16.27, gt=0.0)
@@ -265,7 +381,8 @@ class MatchSection(_Model):
         return self
 
     def match_config(self, detection_sigma_px: float = 1.0,
-                     catalog_sigma_m: float = 100.0) -> MatchConfig:
+                     catalog_sigma_m: float = 100.0,
+                     diameter_sigma_frac: float | None = None) -> MatchConfig:
         """The :class:`lunanet.match.MatchConfig` of these settings and the given noises.
 
         Parameters
@@ -274,18 +391,127 @@ class MatchSection(_Model):
             A detected centre's error per image axis (px); ``[filter] pixel_sigma_px``.
         catalog_sigma_m : float
             A catalog landmark's horizontal error (m); ``[filter] feature_sigma_m``.
+        diameter_sigma_frac : float, optional
+            Used when this section gives none (the detector's measured figure); else 0.10.
         """
         from lunanet.match import MatchConfig  # lazy: lunanet.sim imports lightly
 
+        values = self.model_dump()
+        if values["diameter_sigma_frac"] is None:
+            values["diameter_sigma_frac"] = (DEFAULT_DIAMETER_SIGMA_FRAC
+                                             if diameter_sigma_frac is None
+                                             else float(diameter_sigma_frac))
         return MatchConfig(detection_sigma_px=detection_sigma_px,
-                           catalog_sigma_m=catalog_sigma_m, **self.model_dump())
+                           catalog_sigma_m=catalog_sigma_m, **values)
+
+
+class FaultsConfig(_Model):
+    """Faults injected into a trial (``[faults]``); every one is off by default.
+
+    Each fault kind draws from its own random stream keyed on the trial seed
+    (:mod:`lunanet.sim.faults`), so turning one on changes no other random draw, and every
+    injected fault is recorded in the trial's ``meta["faults"]``.
+
+    * ``spurious_fraction``: spurious detections added to each frame, on average this
+      fraction of the frame's own detections (Poisson count); a share
+      ``spurious_on_background`` of them lies on uncatalogued craters of the world seen in
+      the frame (where there are any), the rest at uniform random places with log-uniform radii
+      in ``spurious_radius_px``.
+    * ``missed_frame_rate``: probability that a frame never arrives (the filter coasts).
+    * ``saturated_frame_rate``, ``blank_frame_rate``: probability that a frame's image is all
+      white (255) or all black (0); a truth reader then detects nothing. Each of the three
+      frame faults has its own draw; a missed frame takes precedence over a saturated one,
+      a saturated over a blank one.
+    * ``imu_spike_rate``, ``imu_spike_m_s2``: probability per frame interval of an IMU spike,
+      and its size: the measured acceleration over the interval is off by that magnitude
+      (m/s^2) in a random direction.
+    * ``wrong_catalog_entries``, ``wrong_catalog_shift_km``: that many catalog craters seen
+      along the trajectory are shifted by that distance (km, random horizontal direction) in
+      the navigator's catalog (the world keeps the true ones).
+    * ``attitude_error_frames`` (frame indices), ``attitude_error_rate`` (probability per
+      frame), ``attitude_error_deg``, ``attitude_error_duration_frames``: a sudden attitude
+      knowledge error: from such a frame on, for the duration, the attitude the navigator is
+      given is rotated by ``attitude_error_deg`` about a random axis.
+    """
+
+    spurious_fraction: float = _finite(0.0, ge=0.0, le=10.0)
+    spurious_on_background: float = _finite(0.5, ge=0.0, le=1.0)
+    spurious_radius_px: tuple[float, float] = (4.0, 30.0)
+    missed_frame_rate: float = _finite(0.0, ge=0.0, le=1.0)
+    saturated_frame_rate: float = _finite(0.0, ge=0.0, le=1.0)
+    blank_frame_rate: float = _finite(0.0, ge=0.0, le=1.0)
+    imu_spike_rate: float = _finite(0.0, ge=0.0, le=1.0)
+    imu_spike_m_s2: float = _finite(1.0, gt=0.0, le=1000.0)
+    wrong_catalog_entries: int = Field(0, ge=0, le=1000, strict=True)
+    wrong_catalog_shift_km: float = _finite(2.0, gt=0.0, le=1000.0)
+    attitude_error_frames: tuple[int, ...] = ()
+    attitude_error_rate: float = _finite(0.0, ge=0.0, le=1.0)
+    attitude_error_deg: float = _finite(0.5, gt=0.0, le=180.0)
+    attitude_error_duration_frames: int = Field(1, ge=1, le=100_000, strict=True)
+
+    @field_validator("spurious_radius_px")
+    @classmethod
+    def _radius_range(cls, v: tuple[float, float]) -> tuple[float, float]:
+        lo, hi = v
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0.5 <= lo <= hi <= 1000.0):
+            raise ValueError(f"must be [lo, hi] px with 0.5 <= lo <= hi <= 1000; got {list(v)}")
+        return v
+
+    @field_validator("attitude_error_frames")
+    @classmethod
+    def _frames(cls, v: tuple[int, ...]) -> tuple[int, ...]:
+        if any(k < 0 for k in v):
+            raise ValueError(f"frame indices must be >= 0; got {list(v)}")
+        return tuple(sorted(set(v)))
+
+    @property
+    def enabled(self) -> bool:
+        """Whether any fault is on."""
+        return bool(self.spurious_fraction or self.missed_frame_rate
+                    or self.saturated_frame_rate or self.blank_frame_rate or self.imu_spike_rate
+                    or self.wrong_catalog_entries or self.attitude_error_frames
+                    or self.attitude_error_rate)
+
+
+class RecoveryConfig(_Model):
+    """Divergence detection, re-acquisition and the lost-in-space start (``[recovery]``).
+
+    See :class:`lunanet.nav.navigator.RecoveryParams` for each setting's meaning.
+    ``enabled``: divergence detection and re-acquisition on or off; not given (``None``): on
+    for a lost start (``init = "lost"``) or when a fault is on, else off (so trials of older
+    configs stay bit for bit). A lost start always acquires by identification.
+    ``altitude_sigma_m``: the coarse altitude a lost start identifies with is the true
+    altitude of each frame plus one ``N(0, altitude_sigma_m^2)`` bias per trajectory (an
+    altimeter's, or a nominal-orbit figure's, error); once the filter runs, the altitude
+    comes from its estimate.
+    """
+
+    enabled: bool | None = None
+    altitude_sigma_m: float = _finite(1000.0, ge=0.0, le=100_000.0)
+    nis_window_frames: int = Field(5, ge=1, le=1000, strict=True)
+    nis_false_alarm: float = _finite(1e-4, gt=0.0, lt=0.5)
+    collapse_frames: int = Field(3, ge=1, le=1000, strict=True)
+    min_predicted_craters: int = Field(3, ge=1, le=10_000, strict=True)
+    min_detections: int = Field(3, ge=1, le=10_000, strict=True)
+    reset_velocity_sigma_factor: float = _finite(3.0, ge=1.0, le=1e6)
+    reset_min_velocity_sigma_m_s: float = _finite(1.0, gt=0.0, le=1e5)
+    min_position_sigma_m: float = _finite(50.0, gt=0.0, le=1e6)
+    acquire_baseline_frames: int = Field(6, ge=1, le=1000, strict=True)
+    acquire_min_fixes: int = Field(3, ge=2, le=1000, strict=True)
+    max_reacquire_frames: int = Field(20, ge=1, le=100_000, strict=True)
+    holdoff_frames: int = Field(3, ge=0, le=1000, strict=True)
+    imu_gate_false_alarm: float = _finite(1e-6, ge=0.0, lt=0.5)
+    fallback_position_sigma_m: float = _finite(2000.0, ge=0.0, le=1e6)
 
 
 class ScenarioConfig(_Model):
     """Everything a trial or a Monte Carlo run needs; see the module docstring for defaults.
 
     ``dt_s`` (time between frames, s) lies in ``(0, MAX_DT_S]`` (60 s; :data:`MAX_DT_S` says
-    why). Every float field refuses NaN and infinities.
+    why). Every float field refuses NaN and infinities. ``init`` is the filter start:
+    ``"truth"``, ``"perturbed"`` (``[filter] init_position_sigma_m`` and
+    ``init_velocity_sigma_m_s``) or ``"lost"`` (no state: lost-in-space identification, then
+    the EKF; :class:`RecoveryConfig`).
     """
 
     frames: int = Field(120, ge=2, le=100_000)
@@ -294,7 +520,7 @@ class ScenarioConfig(_Model):
     seed: int = Field(0, ge=0, description="Trajectory seeds are seed, seed+1, ...")
     detectors: tuple[str, ...] = ("lunanet", "trinary")
     brightness: tuple[float, ...] = (0.7, 1.0, 1.3)
-    init: Literal["truth", "perturbed"] = "truth"
+    init: Literal["truth", "perturbed", "lost"] = "truth"
     other_brightness_trajectories: int | None = Field(
         None, ge=1,
         description="Fly brightness levels other than 1.0 only on the first N trajectories "
@@ -306,6 +532,16 @@ class ScenarioConfig(_Model):
     world: WorldConfig = WorldConfig()
     filter: FilterConfig = FilterConfig()
     match: MatchSection = MatchSection()
+    faults: FaultsConfig = FaultsConfig()
+    recovery: RecoveryConfig = RecoveryConfig()
+
+    @property
+    def recovery_enabled(self) -> bool:
+        """Whether the navigator detects divergence and re-acquires (``[recovery] enabled``;
+        not given: on for a lost start or when a fault is on)."""
+        if self.recovery.enabled is not None:
+            return self.recovery.enabled
+        return self.init == "lost" or self.faults.enabled
 
     @field_validator("world", mode="before")
     @classmethod
@@ -358,23 +594,43 @@ class ScenarioConfig(_Model):
 
         The world kind is part of it, so a resumed run never mixes worlds; ``kind =
         "synthetic"`` is left out of the hashed text, so that runs made before the world switch
-        (all synthetic) keep their digests. Likewise ``[match]`` holds only its settings that
-        differ from the defaults, and is left out when none does (configs made before it).
+        (all synthetic) keep their digests. Likewise ``[match]``, ``[faults]`` and ``[recovery]``
+        hold only their settings that differ from the defaults, and are left out when none
+        does (configs made before them).
         """
         data = self._dump()
         if data["world"].get("kind") == "synthetic":
             del data["world"]["kind"]
-        match = self.match.model_dump(mode="json", exclude_defaults=True)
-        if match:
-            data["match"] = match
+        for name in ("match", "faults", "recovery"):
+            section = getattr(self, name).model_dump(mode="json", exclude_defaults=True)
+            if section:
+                data[name] = section
+        noise = self.measured_noise_figures()
+        if noise:  # figures the TOML does not hold: a re-fit must not mix with older trials
+            data["measured_noise"] = noise
         blob = json.dumps(data, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()
 
+    def measured_noise_figures(self) -> dict:
+        """Per detector of the run, its noise figures (:meth:`FilterConfig.noise_figures`)
+        when any of them is a measured one (not in the TOML); empty when all come from the
+        config or the defaults. Part of :meth:`digest`."""
+        out = {}
+        for d in self.detectors:
+            n = self.filter.noise_figures(d, self.world.kind, self.match)
+            if any(v.startswith("measured") for v in n.sources.values()):
+                out[d] = {k: v for k, v in n.to_dict().items()
+                          if k not in ("provenance", "sources")}
+        return out
+
     def _dump(self) -> dict:
-        """The JSON-able settings, less ``None`` values and a ``[match]`` at its defaults."""
+        """The JSON-able settings, less ``None`` values and a ``[match]``, ``[faults]`` or
+        ``[recovery]`` at its defaults."""
         data = self.model_dump(mode="json", exclude_none=True)
-        if self.match == MatchSection():
-            del data["match"]
+        for name, default in (("match", MatchSection()), ("faults", FaultsConfig()),
+                              ("recovery", RecoveryConfig())):
+            if getattr(self, name) == default:
+                del data[name]
         return data
 
     def to_toml(self) -> str:

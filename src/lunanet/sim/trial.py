@@ -25,6 +25,21 @@ bound is evaluated at the frames' truth rims, already there); in the synthetic w
 catalog stays on the 1737.4 km sphere (heights 0, the world's true craters lie there), bit for
 bit as before.
 
+Faults (``config.faults``, :mod:`lunanet.sim.faults`) are drawn per trajectory from their own
+streams and applied here: a missed frame makes the navigator coast, a saturated or blank frame
+replaces the image (a truth reader then sees nothing), spurious detections are appended to the
+detector's, IMU spikes are added to the measured acceleration, the navigator's catalog holds
+the shifted entries, and the attitude it is given carries the attitude error. The record of
+the faults is the trial's ``meta["faults"]``; the navigator's events (divergence, reset,
+acquisition) are ``meta["nav_events"]`` (both only in trials with faults, recovery or a lost
+start, so other trials are bit for bit as before).
+
+A lost start (``init = "lost"``) gives the navigator no state: it identifies each frame with
+:func:`lunanet.identify.identify_craters` (catalog: the navigation catalog without the
+shifted entries, so the identifier's cached index stays valid) at a coarse altitude, the true
+altitude of the frame above the sphere plus one ``N(0, recovery.altitude_sigma_m^2)`` bias per
+trajectory; ``meta["acquired_frame"]`` is the frame the filter started (None: never).
+
 The sun direction is fixed in the Moon-fixed frame for the ~5 minute arc (the Moon turns by
 0.04 degrees in that time): it is drawn as an elevation and azimuth at the middle of the
 ground track, and each frame sees the local elevation and azimuth of that direction at its
@@ -34,6 +49,7 @@ own sub-camera point.
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from functools import lru_cache
 
 import numpy as np
@@ -43,12 +59,14 @@ from lunanet.camera import Camera, nadir_pose
 from lunanet.catalog import CraterCatalog, load_catalog
 from lunanet.catalog.catalog import catalog_on_dem
 from lunanet.coverage import footprint_margin_deg, world_coverage, world_info
-from lunanet.detect.registry import get_detector, run_detector
+from lunanet.detect.registry import get_detector, reads_truth, run_detector
 from lunanet.errors import ConfigError, GeometryError
 from lunanet.nav.bounds import crater_pcrb
-from lunanet.nav.ekf import EKFConfig, feature_prior_covariance
-from lunanet.nav.navigator import Navigator, NavigatorConfig
+from lunanet.nav.ekf import feature_prior_covariance
+from lunanet.nav.navigator import Navigator, NavigatorConfig, RecoveryParams
+from lunanet.nav.noise import remove_sun_bias
 from lunanet.orbit import Trajectory, circular_orbit_state, propagate, sample_initial_conditions
+from lunanet.sim.faults import FaultPlan, corrupt_image, draw_fault_plan, spurious_detections
 from lunanet.sim.results import TrialResult
 from lunanet.sim.scenario import ScenarioConfig
 from lunanet.sim.truth import MatchFrame, detection_truth_ids, lies_on_crater_rim
@@ -66,6 +84,8 @@ __all__ = [
 
 # Random streams, keyed on [seed, stream]: a new stream never shifts an existing one.
 _ORBIT, _SUN, _IMU, _INIT, _RENDER, _TRUTH_DET, _MATCH = range(7)
+# 7 is lunanet.sim.faults.FAULT_STREAM; 8: the coarse altitude of a lost start.
+_LOST_ALT = 8
 
 
 @lru_cache(maxsize=4)
@@ -211,33 +231,71 @@ class TrajectorySetup:
             self.x0_velocity = self.trajectory.velocity[0] + rn.normal(
                 0, f.init_velocity_sigma_m_s, 3
             )
+        elif c.init == "lost":
+            self.x0_position = None
+            self.x0_velocity = None
         else:
             self.x0_position = self.trajectory.position[0].copy()
             self.x0_velocity = self.trajectory.velocity[0].copy()
         self.world_kind = c.world.kind
+        self.lost_altitude_bias_m = 0.0
+        if c.init == "lost":
+            self.lost_altitude_bias_m = float(np.random.default_rng([seed, _LOST_ALT]).normal(
+                0.0, c.recovery.altitude_sigma_m))
+
+    def coarse_altitude_m(self, k: int) -> float | None:
+        """The coarse altitude (m above the sphere) a lost start identifies frame ``k`` with
+        (the true one plus the trajectory's bias); None for other starts."""
+        if self.config.init != "lost":
+            return None
+        alt = float(np.linalg.norm(self.trajectory.position[k])) - moon.RADIUS_M
+        return max(alt + self.lost_altitude_bias_m, 1000.0)
+
+    def recovery_params(self) -> RecoveryParams | None:
+        """The navigator's recovery settings (``config.recovery``): None when recovery is off
+        and the start is not lost (the navigator as before)."""
+        c = self.config
+        if not (c.recovery_enabled or c.init == "lost"):
+            return None
+        r = c.recovery
+        return RecoveryParams(
+            detect_divergence=c.recovery_enabled,
+            nis_window_frames=r.nis_window_frames,
+            nis_false_alarm=r.nis_false_alarm,
+            collapse_frames=r.collapse_frames,
+            min_predicted_craters=r.min_predicted_craters,
+            min_detections=r.min_detections,
+            reset_velocity_sigma_factor=r.reset_velocity_sigma_factor,
+            reset_min_velocity_sigma_m_s=r.reset_min_velocity_sigma_m_s,
+            min_position_sigma_m=r.min_position_sigma_m,
+            acquire_baseline_frames=r.acquire_baseline_frames,
+            acquire_min_fixes=r.acquire_min_fixes,
+            max_reacquire_frames=r.max_reacquire_frames,
+            holdoff_frames=r.holdoff_frames,
+            imu_gate_false_alarm=r.imu_gate_false_alarm,
+            fallback_position_sigma_m=r.fallback_position_sigma_m,
+        )
+
+    def fault_plan(self, catalog: CraterCatalog) -> FaultPlan | None:
+        """The trajectory's faults (:func:`lunanet.sim.faults.draw_fault_plan`), None when
+        every fault is off."""
+        if not self.config.faults.enabled:
+            return None
+        return draw_fault_plan(self.config.faults, self.seed, self.config.frames,
+                               catalog=catalog, camera=self.camera, poses=self.poses)
 
     def render_seed(self, k: int) -> int:
         return int(np.random.default_rng([self.seed, _RENDER, k]).integers(2**31))
 
     def navigator_config(self, detector: str | None = None) -> NavigatorConfig:
         """The navigator settings of ``detector`` in this trial: every noise figure from
-        ``config.filter`` (:class:`lunanet.sim.scenario.FilterConfig`), the landmark error
-        model by detector and world (:meth:`FilterConfig.catalog_error_model`), the matcher's
+        ``config.filter`` or, where it gives none, the detector's measured one
+        (:meth:`lunanet.sim.scenario.FilterConfig.navigator_config`, which
+        :meth:`~lunanet.sim.scenario.FilterConfig.noise_figures` explains), the matcher's
         other settings from ``config.match`` (:class:`lunanet.sim.scenario.MatchSection`)."""
-        f = self.config.filter
-        return NavigatorConfig(
-            ekf=EKFConfig(
-                accel_sigma_m_s2=f.accel_sigma_m_s2,
-                pixel_sigma_px=f.pixel_sigma_px,
-                feature_sigma_horizontal_m=f.feature_sigma_m,
-                feature_sigma_vertical_m=f.feature_sigma_m,
-            ),
-            match=self.config.match.match_config(detection_sigma_px=f.pixel_sigma_px,
-                                                 catalog_sigma_m=f.feature_sigma_m),
-            init_position_sigma_m=f.init_position_sigma_m,
-            init_velocity_sigma_m_s=f.init_velocity_sigma_m_s,
-            catalog_error=f.catalog_error_model(detector, self.world_kind),
-        )
+        cfg = self.config.filter.navigator_config(detector, self.world_kind, self.config.match)
+        rp = self.recovery_params()
+        return cfg if rp is None else replace(cfg, recovery=rp)
 
 
 class _Recorder:
@@ -260,6 +318,9 @@ class _Recorder:
         self.tracks: dict[int, int] = {}
         self.bound_obs: list[list[tuple]] = []
         self.elapsed = 0.0
+        self.events: list[dict] = []
+        self.spurious: list = []
+        self.plan: FaultPlan | None = None
         # The bound's crater priors: the navigator's landmark error model (None: its default).
         cfg = setup.navigator_config(detector)
         self.sigma_h = (None if cfg.catalog_error is None
@@ -273,7 +334,9 @@ class _Recorder:
         self.pos_sig[k] = est.position_sigma_m
         self.vel_sig[k] = est.velocity_sigma_m_s
         err = np.concatenate([self.vel_err[k], self.pos_err[k]])
-        self.nees[k] = float(err @ np.linalg.solve(est.covariance, err))
+        self.nees[k] = (float(err @ np.linalg.solve(est.covariance, err))
+                        if np.all(np.isfinite(est.covariance)) else np.nan)  # lost: no state
+        self.events.extend(e.as_dict() for e in getattr(est, "events", ()))
         self.detected[k] = len(est.detections)
         accepted = set(est.accepted_ids)
         self.matched[k] = len(accepted)
@@ -333,8 +396,25 @@ class _Recorder:
                 "sun_elevation_deg_mid": float(
                     sun_at(s.sun_dir, s.trajectory.position[s.config.frames // 2]).elevation_deg
                 ),
+                **self._recovery_meta(),
             },
         )
+
+    def _recovery_meta(self) -> dict:
+        """``faults``, ``nav_events`` and (lost start) ``acquired_frame`` and
+        ``coarse_altitude_bias_m``; empty for trials without faults, recovery or a lost start
+        (their records stay as before)."""
+        c = self.setup.config
+        out: dict = {}
+        if self.plan is not None:
+            out["faults"] = self.plan.record(self.spurious)
+        if c.recovery_enabled or c.init == "lost" or self.plan is not None:
+            out["nav_events"] = list(self.events)
+        if c.init == "lost":
+            acq = [e["frame"] for e in self.events if e["kind"] == "acquired"]
+            out["acquired_frame"] = acq[0] if acq else None
+            out["coarse_altitude_bias_m"] = self.setup.lost_altitude_bias_m
+        return out
 
 
 def run_trajectory_group(
@@ -364,20 +444,27 @@ def run_trajectory_group(
         setup = TrajectorySetup(config, seed)
         cat = navigation_catalog(setup.world)
         cam = setup.camera
+        plan = setup.fault_plan(cat)
+        nav_cat = cat if plan is None else plan.navigation_catalog(cat)
         pairs = [(d, float(b)) for d in detectors for b in brightness_levels]
         dets = {d: make_detector(d) for d in detectors}
+        sun_bias = {d: config.filter.noise_figures(d, setup.world_kind, config.match)
+                    .sun_bias_over_r for d in detectors}
+        identifier = _Identifier(cat)
         navs, recs = {}, {}
         for d, b in pairs:
             navs[d, b] = Navigator(
                 cam,
-                cat,
+                nav_cat,
                 None,  # detections come from run_detector below
                 setup.navigator_config(d),
                 position=setup.x0_position,
                 velocity=setup.x0_velocity,
                 seed=int(np.random.default_rng([seed, _MATCH]).integers(2**31)),
+                identifier=identifier,
             )
             recs[d, b] = _Recorder(setup, d, b)
+            recs[d, b].plan = plan
         shape = (cam.height, cam.width)
         frames = enumerate(setup.poses)
         if progress:
@@ -389,6 +476,19 @@ def run_trajectory_group(
             rs = setup.render_seed(k)
             rad = render_radiance(pose, cam, sun, world=setup.world, seed=rs)
             accel = setup.accel_measured[k - 1] if k > 0 else np.zeros(3)
+            dt = config.dt_s if k > 0 else 0.0
+            attitude = pose.R
+            if plan is not None:
+                accel = plan.accel(k, accel) if k > 0 else accel
+                attitude = plan.attitude(k, pose.R)
+                if plan.missed[k]:
+                    for p in pairs:
+                        t0 = time.perf_counter()
+                        est = navs[p].coast(accel, dt)
+                        recs[p].elapsed += time.perf_counter() - t0
+                        recs[p].record(k, est, np.zeros(0, dtype=int), rad.truth, None)
+                    continue
+            image_fault = "" if plan is None else plan.image_fault(k)
             frame_truth = MatchFrame(
                 pose,
                 np.asarray(rad.truth.ellipses).reshape(-1, 5),
@@ -399,26 +499,63 @@ def run_trajectory_group(
             for b in brightness_levels:
                 b = float(b)
                 image = apply_sensor(rad, b, seed=rs)
+                if image_fault:
+                    image = corrupt_image(image, image_fault)
                 for d in detectors:
                     t0 = time.perf_counter()
                     # A truth reader knows each detection's origin: exact identities (origin
                     # None for image detectors: identities by the detector-metric rule).
-                    found, origin = run_detector(
-                        dets[d], image, sun_azimuth_image_rad=rad.sun_azimuth_image_rad,
-                        truth_ellipses=frame_truth.truth_ellipses, image_shape=shape,
-                        seed=truth_seed,
-                    )
+                    if image_fault and reads_truth(dets[d]):
+                        found, origin = [], np.zeros(0, dtype=int)  # nothing to see
+                    else:
+                        found, origin = run_detector(
+                            dets[d], image, sun_azimuth_image_rad=rad.sun_azimuth_image_rad,
+                            truth_ellipses=frame_truth.truth_ellipses, image_shape=shape,
+                            seed=truth_seed,
+                        )
+                        # the detector's measured sun-ward centre bias (issue 15)
+                        found = remove_sun_bias(found, sun_bias[d], rad.sun_azimuth_image_rad)
+                    if plan is not None and plan.config.spurious_fraction > 0:
+                        extra = spurious_detections(plan, k, len(found),
+                                                    frame_truth.truth_ellipses,
+                                                    frame_truth.truth_catalog_id, shape)
+                        recs[d, b].spurious.append(extra)
+                        if extra.detections:
+                            found = list(found) + list(extra.detections)
+                            if origin is not None:
+                                origin = np.concatenate([
+                                    np.asarray(origin, dtype=int), extra.background_rows,
+                                    np.full(extra.n_random, -1, dtype=int)])
                     est = navs[d, b].step(
                         image,
                         accel,
-                        config.dt_s if k > 0 else 0.0,
-                        pose.R,
+                        dt,
+                        attitude,
                         detections=found,
+                        altitude_m=setup.coarse_altitude_m(k),
                     )
                     recs[d, b].elapsed += time.perf_counter() - t0
                     ids = detection_truth_ids(est.detections, frame_truth, shape, origin=origin)
                     recs[d, b].record(k, est, ids, rad.truth, frame_truth)
         return [recs[p].result() for p in pairs]
+
+
+class _Identifier:
+    """The lost-in-space identifier of a trial's navigators
+    (:func:`lunanet.identify.identify_craters` on ``catalog``), imported when first called:
+    trials that never identify do not load it."""
+
+    def __init__(self, catalog: CraterCatalog) -> None:
+        self.catalog = catalog
+        self._fn = None
+
+    def __call__(self, detections, camera, *, altitude_m, attitude=None):
+        if self._fn is None:
+            from lunanet.identify import identify_craters
+
+            self._fn = identify_craters
+        return self._fn(detections, camera, altitude_m=altitude_m, attitude=attitude,
+                        catalog=self.catalog)
 
 
 def trial_world_info(config: ScenarioConfig) -> dict:

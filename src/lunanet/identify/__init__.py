@@ -1,0 +1,52 @@
+"""Lost-in-space crater identification: the catalog craters in a frame, with no pose prior.
+
+numpy and scipy only (no torch, no rasterio): it can run where :mod:`lunanet.match` runs.
+
+* :func:`identify_craters`: detections + camera + approximate altitude (+ attitude if known)
+  -> :class:`Identification` (identities, position and covariance, attitude, confidence, or a
+  refusal);
+* :func:`load_index` / :class:`CatalogIndex`: the catalog pair index, cached on disk under a
+  hash of the catalog;
+* :mod:`lunanet.identify.invariants`: projective invariants of coplanar conic pairs
+  (Christian et al. 2021).
+"""
+
+from lunanet.identify.identify import (
+    Identification,
+    IdentifyConfig,
+    confidence_from_support,
+    identify_craters,
+    nadir_heading_attitude,
+)
+from lunanet.identify.index import (
+    CatalogIndex,
+    build_index,
+    catalog_sha256,
+    index_cache_dir,
+    load_index,
+)
+from lunanet.identify.invariants import (
+    catalog_pair_invariants,
+    circle_conics,
+    circle_pair_invariants,
+    normalize_conics,
+    pair_invariants,
+)
+
+__all__ = [
+    "CatalogIndex",
+    "Identification",
+    "IdentifyConfig",
+    "build_index",
+    "catalog_pair_invariants",
+    "catalog_sha256",
+    "circle_conics",
+    "circle_pair_invariants",
+    "confidence_from_support",
+    "identify_craters",
+    "index_cache_dir",
+    "load_index",
+    "nadir_heading_attitude",
+    "normalize_conics",
+    "pair_invariants",
+]

@@ -1,0 +1,364 @@
+"""The catalog index of lost-in-space identification: every catalog crater pair within reach.
+
+A camera frame sees craters at most a frame's diagonal apart, so the index holds every pair of
+catalog craters closer than :data:`DEFAULT_MAX_SEPARATION_KM` on the sphere (about 720,000 pairs
+for the 24,520 craters of the merged catalog), each with
+
+* its 3-D baseline ``c_J - c_I`` (km, MCMF), looked up by a KD-tree when the attitude is known
+  (:attr:`CatalogIndex.baseline_tree`);
+* its rotation-invariant shape ``(ln s, ln D_I, ln D_J)`` (separation and both diameters, km),
+  looked up by a second KD-tree when it is not (:attr:`CatalogIndex.shape_tree`);
+* the projective pair invariants of its two rims (:func:`lunanet.identify.invariants
+  .catalog_pair_invariants`).
+
+Building it (finding the pairs) takes a few seconds; the pairs are cached on disk under a hash
+of the catalog (positions, diameters, rim heights) and of the index parameters, so a changed
+catalog gets a new index and an unchanged one is loaded in well under a second (the KD-trees
+are rebuilt in memory from the cached arrays). The cache folder is
+``$LUNANET_CACHE_DIR/identify`` when that variable is set, else ``<platformdirs user cache
+dir>/lunanet/identify`` (as for the DEM, :func:`lunanet.render.dem.dem_cache_dir`).
+
+This is the "geometric hashing" idea (Lamdan & Wolfson 1988): a table of every model feature
+pair built once, looked up by the features measured in the image, each hit voting for a pose.
+
+References
+----------
+Lamdan, Y., Wolfson, H. J. (1988), "Geometric hashing: a general and efficient model-based
+recognition scheme", Proc. 2nd ICCV, 238-249.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from lunanet.catalog import CraterCatalog, load_catalog
+from lunanet.catalog.data import ENV_CACHE_DIR
+from lunanet.errors import CatalogError, ConfigError
+from lunanet.identify.invariants import catalog_pair_invariants
+
+__all__ = [
+    "DEFAULT_MAX_DIAMETER_KM",
+    "DEFAULT_MAX_SEPARATION_KM",
+    "INDEX_VERSION",
+    "SHAPE_SCALE",
+    "CatalogIndex",
+    "build_index",
+    "catalog_sha256",
+    "index_cache_dir",
+    "load_index",
+]
+
+INDEX_VERSION = 1
+"""Version of the cached index layout (part of the hash: a new layout is a new file)."""
+
+DEFAULT_MAX_SEPARATION_KM = 170.0
+"""Longest pair kept, km on the sphere: a 256 px, 70 deg frame from 120 km spans 168 km
+across (238 km corner to corner; the few longer pairs are not needed)."""
+
+DEFAULT_MAX_DIAMETER_KM = 200.0
+"""Largest crater kept, km: bigger rims do not fit in a frame from the default altitudes."""
+
+SHAPE_SCALE = np.array([0.11, 0.36, 0.36])
+"""Axis scale of :attr:`CatalogIndex.shape_tree` keys ``(ln s, ln D_I, ln D_J)``: a query
+radius of 1 is the ellipsoid of the default tolerances of :class:`lunanet.identify
+.IdentifyConfig` for a 50 km pair of 10 km craters (11 % in separation, 36 % in each
+diameter)."""
+
+
+def index_cache_dir() -> Path:
+    """Folder of cached indexes: ``$LUNANET_CACHE_DIR/identify``, else the user cache's
+    ``lunanet/identify``."""
+    env = os.environ.get(ENV_CACHE_DIR)
+    if env:
+        return Path(env).expanduser() / "identify"
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("lunanet")) / "identify"
+
+
+def catalog_sha256(catalog: CraterCatalog, *, max_separation_km: float = DEFAULT_MAX_SEPARATION_KM,
+                   max_diameter_km: float = DEFAULT_MAX_DIAMETER_KM) -> str:
+    """Hex SHA-256 of what an index depends on: the craters' latitudes, longitudes, diameters
+    and rim heights (float64 bytes), the index parameters and :data:`INDEX_VERSION`."""
+    h = hashlib.sha256()
+    h.update(f"lunanet-identify-index v{INDEX_VERSION} {float(max_separation_km)!r} "
+             f"{float(max_diameter_km)!r} n={len(catalog)}".encode())
+    for arr in (catalog.lat_deg, catalog.lon_deg, catalog.diameter_km):
+        h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
+    if catalog.heights_m is None:
+        h.update(b"sphere")
+    else:
+        h.update(np.ascontiguousarray(catalog.heights_m, dtype=np.float64).tobytes())
+    return h.hexdigest()
+
+
+@dataclass(frozen=True, eq=False)
+class CatalogIndex:
+    """Every catalog crater pair within :attr:`max_separation_km`, with lookup trees.
+
+    Attributes
+    ----------
+    catalog : CraterCatalog
+        The catalog indexed (rows are its rows).
+    pairs : numpy.ndarray of int32, shape (P, 2)
+        Catalog rows ``(I, J)``, ``I < J``; each unordered pair once.
+    catalog_sha256 : str
+        :func:`catalog_sha256` of the catalog and parameters.
+    max_separation_km, max_diameter_km : float
+        Index parameters.
+    build_s : float
+        Seconds spent building (finding the pairs) or loading (reading the cache), trees not
+        included.
+    source : str
+        ``"built"``, ``"built and cached"`` or ``"cache"``.
+    path : str or None
+        The cache file (``None`` when not cached).
+    """
+
+    catalog: CraterCatalog = field(repr=False)
+    pairs: np.ndarray = field(repr=False)
+    catalog_sha256: str
+    max_separation_km: float
+    max_diameter_km: float
+    build_s: float
+    source: str
+    path: str | None = None
+
+    def __len__(self) -> int:
+        return len(self.pairs)
+
+    @cached_property
+    def positions_km(self) -> np.ndarray:
+        """MCMF rim-circle centres of the catalog, km, ``(N, 3)``."""
+        return self.catalog.positions_m / 1000.0
+
+    @cached_property
+    def baseline_km(self) -> np.ndarray:
+        """``c_J - c_I`` per pair, km, MCMF, ``(P, 3)``."""
+        pos = self.positions_km
+        return pos[self.pairs[:, 1]] - pos[self.pairs[:, 0]]
+
+    @cached_property
+    def separation_km(self) -> np.ndarray:
+        """Chord length per pair, km, ``(P,)``."""
+        return np.linalg.norm(self.baseline_km, axis=1)
+
+    @cached_property
+    def shape_key(self) -> np.ndarray:
+        """``(ln s, ln D_I, ln D_J)`` per pair (km inside the logs), ``(P, 3)``."""
+        d = self.catalog.diameter_km
+        return np.stack([np.log(self.separation_km), np.log(d[self.pairs[:, 0]]),
+                         np.log(d[self.pairs[:, 1]])], axis=-1)
+
+    @cached_property
+    def sorted_columns(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Sorted separations (km) and first / second diameters (km) of the pairs: the
+        marginals behind :meth:`expected_hits`."""
+        d = self.catalog.diameter_km
+        return (np.sort(self.separation_km), np.sort(d[self.pairs[:, 0]]),
+                np.sort(d[self.pairs[:, 1]]))
+
+    def expected_hits(self, s_lo: np.ndarray, s_hi: np.ndarray, di_lo: np.ndarray,
+                      di_hi: np.ndarray, dj_lo: np.ndarray, dj_hi: np.ndarray) -> np.ndarray:
+        """Rough number of pairs in a box of separation and diameters (km), from the
+        marginals taken as independent (to rank lookups by how distinctive they are)."""
+        n = max(len(self), 1)
+        out = np.full(np.shape(s_lo), float(n))
+        for col, lo, hi in zip(self.sorted_columns, (s_lo, di_lo, dj_lo), (s_hi, di_hi, dj_hi),
+                               strict=True):
+            out *= (np.searchsorted(col, hi) - np.searchsorted(col, lo)) / n
+        return out
+
+    @cached_property
+    def invariants(self) -> np.ndarray:
+        """Projective pair invariants ``(I_IJ, I_JI)`` of the two rims, ``(P, 2)``."""
+        return catalog_pair_invariants(self.catalog.positions_m, self.catalog.radii_m,
+                                       self.pairs)
+
+    @cached_property
+    def baseline_tree(self) -> cKDTree:
+        """KD-tree over :attr:`baseline_km`."""
+        return cKDTree(self.baseline_km, balanced_tree=False, compact_nodes=False)
+
+    @cached_property
+    def shape_tree(self) -> cKDTree:
+        """KD-tree over :attr:`shape_key` divided by :data:`SHAPE_SCALE`."""
+        return cKDTree(self.shape_key / SHAPE_SCALE, balanced_tree=False, compact_nodes=False)
+
+    def info(self) -> dict:
+        """Plain numbers for logs and JSON."""
+        return {"pairs": len(self), "craters": len(self.catalog),
+                "catalog_sha256": self.catalog_sha256,
+                "max_separation_km": self.max_separation_km,
+                "max_diameter_km": self.max_diameter_km, "build_s": self.build_s,
+                "source": self.source, "path": self.path}
+
+
+def _find_pairs(catalog: CraterCatalog, max_separation_km: float,
+                max_diameter_km: float) -> np.ndarray:
+    """Rows ``(I, J)``, ``I < J``, of craters at most ``max_separation_km`` apart (great
+    circle) whose diameters are at most ``max_diameter_km``."""
+    keep = np.flatnonzero(np.asarray(catalog.diameter_km) <= max_diameter_km)
+    if len(keep) < 2:
+        return np.empty((0, 2), dtype=np.int32)
+    u = catalog.unit_vectors[keep]
+    chord = 2.0 * np.sin(max_separation_km * 1e3 / 1_737_400.0 / 2.0)
+    pairs = cKDTree(u).query_pairs(chord, output_type="ndarray")
+    pairs = keep[pairs].astype(np.int32)
+    order = np.lexsort((pairs[:, 1], pairs[:, 0]))
+    return np.ascontiguousarray(pairs[order])
+
+
+def _check_params(max_separation_km: float, max_diameter_km: float) -> None:
+    if not (np.isfinite(max_separation_km) and 0 < max_separation_km <= 1000):
+        raise ConfigError(f"max_separation_km must be in (0, 1000] km; got {max_separation_km}")
+    if not (np.isfinite(max_diameter_km) and max_diameter_km > 0):
+        raise ConfigError(f"max_diameter_km must be a finite number > 0 km; got "
+                          f"{max_diameter_km}")
+
+
+def build_index(catalog: CraterCatalog, *, max_separation_km: float = DEFAULT_MAX_SEPARATION_KM,
+                max_diameter_km: float = DEFAULT_MAX_DIAMETER_KM) -> CatalogIndex:
+    """Build the index of ``catalog`` in memory (no cache; see :func:`load_index`)."""
+    _check_params(max_separation_km, max_diameter_km)
+    if not isinstance(catalog, CraterCatalog):
+        raise ConfigError(f"catalog must be a CraterCatalog; got {type(catalog).__name__}")
+    t0 = time.perf_counter()
+    pairs = _find_pairs(catalog, max_separation_km, max_diameter_km)
+    sha = catalog_sha256(catalog, max_separation_km=max_separation_km,
+                         max_diameter_km=max_diameter_km)
+    return CatalogIndex(catalog, pairs, sha, float(max_separation_km), float(max_diameter_km),
+                        time.perf_counter() - t0, "built")
+
+
+_MEMO: dict[str, CatalogIndex] = {}
+# id(catalog) -> (catalog, index): a catalog object already hashed is not hashed again (the
+# navigator passes its catalog on every call). The entry holds the catalog, so its id cannot
+# be reused while it is there.
+_BY_ID: dict[tuple, tuple[CraterCatalog, CatalogIndex]] = {}
+_MEMO_LOCK = threading.Lock()
+_MEMO_MAX = 4
+
+
+def _read_cached(path: Path, sha: str, n_craters: int) -> np.ndarray | None:
+    """The cached pairs at ``path`` if the file is there, readable and made for ``sha``."""
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["catalog_sha256"]) != sha:
+                return None
+            pairs = np.asarray(z["pairs"], dtype=np.int32)
+    except (OSError, ValueError, KeyError):
+        return None
+    if pairs.ndim != 2 or pairs.shape[1] != 2 or (len(pairs) and (
+            pairs.min() < 0 or pairs.max() >= n_craters)):
+        return None
+    return pairs
+
+
+def load_index(catalog: CraterCatalog | None = None, *, cache_dir: str | os.PathLike | None = None,
+               use_cache: bool = True, rebuild: bool = False,
+               max_separation_km: float = DEFAULT_MAX_SEPARATION_KM,
+               max_diameter_km: float = DEFAULT_MAX_DIAMETER_KM) -> CatalogIndex:
+    """The index of ``catalog``: from memory, from the disk cache, or built (and cached).
+
+    Parameters
+    ----------
+    catalog : CraterCatalog, optional
+        Default :func:`lunanet.catalog.load_catalog` (the merged catalog on the sphere).
+    cache_dir : path, optional
+        Cache folder (default :func:`index_cache_dir`). The file is
+        ``pairs-v{INDEX_VERSION}-{sha[:24]}.npz``; it also stores the full hash, checked on load.
+    use_cache : bool
+        Read and write the disk cache (``False``: build in memory only).
+    rebuild : bool
+        Build even when a cached index exists (and replace it).
+    max_separation_km, max_diameter_km : float
+        Index parameters (part of the hash).
+
+    Returns
+    -------
+    CatalogIndex
+        Indexes of the same catalog content and parameters are shared within the process; a
+        catalog object is hashed once per process (change a catalog by making a new one, not
+        by writing into its arrays).
+
+    Raises
+    ------
+    ConfigError
+        Bad parameters or not a catalog.
+    CatalogError
+        The cache folder cannot be written (the message names it; pass ``use_cache=False``
+        or another ``cache_dir``).
+    """
+    _check_params(max_separation_km, max_diameter_km)
+    if catalog is None:
+        catalog = load_catalog()
+    if not isinstance(catalog, CraterCatalog):
+        raise ConfigError(f"catalog must be a CraterCatalog; got {type(catalog).__name__}")
+    folder = Path(cache_dir).expanduser() if cache_dir is not None else index_cache_dir()
+    id_key = (id(catalog), float(max_separation_km), float(max_diameter_km), str(folder),
+              bool(use_cache))
+    if not rebuild:
+        with _MEMO_LOCK:
+            seen = _BY_ID.get(id_key)
+        if seen is not None and seen[0] is catalog:  # this very object, hashed before
+            return seen[1]
+    sha = catalog_sha256(catalog, max_separation_km=max_separation_km,
+                         max_diameter_km=max_diameter_km)
+    path = folder / f"pairs-v{INDEX_VERSION}-{sha[:24]}.npz"
+    key = f"{sha}|{path if use_cache else ''}"
+    if not rebuild:
+        with _MEMO_LOCK:
+            hit = _MEMO.get(key)
+        if hit is not None:  # same content and parameters (the hash): share its trees
+            return _remember(id_key, catalog, hit)
+    t0 = time.perf_counter()
+    pairs = None
+    if use_cache and not rebuild:
+        pairs = _read_cached(path, sha, len(catalog))
+    if pairs is not None:
+        index = CatalogIndex(catalog, pairs, sha, float(max_separation_km),
+                             float(max_diameter_km), time.perf_counter() - t0, "cache", str(path))
+    else:
+        index = build_index(catalog, max_separation_km=max_separation_km,
+                            max_diameter_km=max_diameter_km)
+        if use_cache:
+            from lunanet.errors import OutputError
+            from lunanet.files import atomic_write
+
+            try:
+                atomic_write(path, lambda p: np.savez(p, pairs=index.pairs,
+                                                      catalog_sha256=np.array(sha)),
+                             suffix=".npz")
+            except OutputError as exc:
+                raise CatalogError(
+                    f"cannot write the identification index cache {path}: {exc}; set "
+                    f"${ENV_CACHE_DIR} to a writable folder or pass use_cache=False"
+                ) from None
+            index = CatalogIndex(catalog, index.pairs, sha, index.max_separation_km,
+                                 index.max_diameter_km, index.build_s, "built and cached",
+                                 str(path))
+    with _MEMO_LOCK:
+        _MEMO[key] = index
+        while len(_MEMO) > _MEMO_MAX:
+            _MEMO.pop(next(iter(_MEMO)))
+    return _remember(id_key, catalog, index)
+
+
+def _remember(id_key: tuple, catalog: CraterCatalog, index: CatalogIndex) -> CatalogIndex:
+    with _MEMO_LOCK:
+        _BY_ID[id_key] = (catalog, index)
+        while len(_BY_ID) > _MEMO_MAX:
+            _BY_ID.pop(next(iter(_BY_ID)))
+    return index
