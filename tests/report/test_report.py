@@ -62,6 +62,25 @@ def _hand_trial(detector, seed, final_pos, final_vel, tracks, matched, false):
     )
 
 
+def test_trials_without_an_estimate_are_counted_apart():
+    """A lost start that never identified a frame has NaN errors: the means are None (as for a
+    diverged trial), the trials without an estimate are counted, the means over the others
+    are given apart, and the summary stays JSON-safe."""
+    lost = _hand_trial("trinary", 2, np.nan, np.nan, [1], [0, 0, 0], [0, 0, 0])
+    lost = TrialResult(**{**lost.__dict__, "nees": np.full(3, np.nan)})
+    trials = [_hand_trial("trinary", 0, 1.0, 0.1, [2], [2, 2, 2], [0, 0, 0]),
+              _hand_trial("trinary", 1, 3.0, 0.3, [6], [1, 2, 3], [0, 0, 0]), lost]
+    (tr,) = summarize_runs(trials)
+    assert tr["trajectories"] == 3 and tr["trajectories_without_estimate"] == 1
+    assert tr["final_position_error_m_mean"] is None
+    assert tr["final_position_error_m_mean_with_estimate"] == pytest.approx(2.0)
+    assert tr["nees_mean"] == pytest.approx(2.5)
+    json.dumps(tr, allow_nan=False)
+    (none,) = summarize_runs([lost])
+    assert none["trajectories_without_estimate"] == 1
+    assert none["final_position_error_m_mean"] is None
+
+
 def test_summary_numbers_by_hand():
     trials = [
         _hand_trial("trinary", 0, 1.0, 0.1, [2, 4], [2, 2, 2], [0, 1, 0]),

@@ -128,24 +128,36 @@ def summarize_runs(trials: Sequence[TrialResult]) -> list[dict[str, Any]]:
         wrong = sum(int(np.sum(t.wrong_identity_matches)) for t in group)
         track = [t.mean_track_length for t in group]
         craters = [t.distinct_craters for t in group]
+        # A trial without a final estimate (diverged, or a lost start that never identified a
+        # frame: NaN errors) makes the error statistics None rather than hiding it; the count
+        # says how many, and the means over the others are given apart.
+        est = [t for t in group if np.isfinite(t.final_position_error_m)
+               and np.isfinite(t.final_velocity_error_m_s)]
         entry: dict[str, Any] = {
             "detector": detector,
             "brightness": brightness,
             "trajectories": len(group),
+            "trajectories_without_estimate": len(group) - len(est),
             "frames": int(group[0].frames),
         }
         entry.update(_stats([t.final_position_error_m for t in group], "final_position_error_m"))
         entry.update(_stats([t.final_velocity_error_m_s for t in group],
                             "final_velocity_error_m_s"))
+        if est and len(est) < len(group):
+            entry["final_position_error_m_mean_with_estimate"] = _f(np.mean(
+                [t.final_position_error_m for t in est]))
+            entry["final_velocity_error_m_s_mean_with_estimate"] = _f(np.mean(
+                [t.final_velocity_error_m_s for t in est]))
+        est = est or group  # sigmas and bounds below: over the trials with an estimate
         entry.update({
             "final_position_sigma_m_mean": _f(np.mean(
-                [np.linalg.norm(t.position_sigma_m[-1]) for t in group])),
+                [np.linalg.norm(t.position_sigma_m[-1]) for t in est])),
             "final_velocity_sigma_m_s_mean": _f(np.mean(
-                [np.linalg.norm(t.velocity_sigma_m_s[-1]) for t in group])),
+                [np.linalg.norm(t.velocity_sigma_m_s[-1]) for t in est])),
             "final_position_bound_m_mean": _f(np.mean(
-                [t.bound_position_rms_m[-1] for t in group])),
+                [t.bound_position_rms_m[-1] for t in est])),
             "final_velocity_bound_m_s_mean": _f(np.mean(
-                [t.bound_velocity_rms_m_s[-1] for t in group])),
+                [t.bound_velocity_rms_m_s[-1] for t in est])),
             "mean_track_length": _f(np.mean(track)),
             "mean_track_length_std": _f(np.std(track)),
             "craters_per_trajectory": _f(np.mean(craters)),
@@ -155,7 +167,7 @@ def summarize_runs(trials: Sequence[TrialResult]) -> list[dict[str, Any]]:
             "false_matches": false,
             "false_match_rate": _f(false / matched) if matched else 0.0,
             "wrong_identity_rate": _f(wrong / matched) if matched else 0.0,
-            "nees_mean": _f(np.mean([t.nees_mean for t in group])),
+            "nees_mean": _f(np.mean([t.nees_mean for t in est])),
         })
         runs.append(entry)
     return runs
