@@ -20,9 +20,10 @@ import errno
 import hashlib
 import os
 import socket
+import stat
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +41,85 @@ __all__ = ["FolderLock", "atomic_write", "atomic_write_bytes", "atomic_write_tex
 
 LOCK_NAME = ".lock"
 """Name of the lock file inside a locked folder."""
+
+
+# --- output targets: what a write must never replace (lunanet.outputs builds its checks on these)
+
+
+def _label(option: str | None, path: Path) -> str:
+    return f"{option} {path}" if option else str(path)
+
+
+def _input_ids(inputs: Iterable[str | os.PathLike | None]) -> set[tuple[int, int]]:
+    """(device, inode) of every input file (folders and missing paths are skipped)."""
+    ids: set[tuple[int, int]] = set()
+    for i in inputs:
+        if i is None:
+            continue
+        try:
+            st = os.stat(i)
+        except OSError:
+            continue  # a missing input is its reader's error, not the writer's
+        if not stat.S_ISDIR(st.st_mode):
+            ids.add((st.st_dev, st.st_ino))
+    return ids
+
+
+def check_target(
+    path: str | os.PathLike,
+    *,
+    option: str | None = None,
+    inputs: Iterable[str | os.PathLike | None] = (),
+) -> Path:
+    """Refuse a file target that must not be replaced; cheap (one ``lstat``), no write test.
+
+    Refused: a symbolic link, a folder, a non-regular file (device, FIFO, socket) and an input
+    file of the command (same device and inode; input folders in ``inputs`` are skipped: name
+    their files with :func:`inputs_in`). A missing target, or an existing regular file that is
+    no input, passes. This is what
+    :func:`atomic_write` runs before every write of the package.
+
+    Raises
+    ------
+    OutputError
+        With a message naming the option, the path and what is accepted.
+    """
+    p = Path(path)
+    label = _label(option, p)
+    if str(path) == "" or p.name in ("", ".", ".."):
+        raise OutputError(f"{label}: not a file name")
+    try:
+        st = os.lstat(p)
+    except (FileNotFoundError, NotADirectoryError):
+        return p  # new file (a file on the way is the location check's or the write's error)
+    except OSError as exc:
+        raise OutputError(f"{label}: cannot inspect it ({exc.strerror or exc})") from None
+    if stat.S_ISLNK(st.st_mode):
+        raise OutputError(
+            f"{label} is a symbolic link (to {os.readlink(p)}); outputs are never written "
+            "through or over links: name the file itself or a new file"
+        )
+    if stat.S_ISDIR(st.st_mode):
+        raise OutputError(f"{label} is a folder; give a file name (e.g. {p / 'out'})")
+    if not stat.S_ISREG(st.st_mode):
+        raise OutputError(
+            f"{label} is not a regular file (a device, FIFO or socket); outputs only create "
+            "or replace regular files"
+        )
+    if (st.st_dev, st.st_ino) in _input_ids(inputs):
+        raise OutputError(
+            f"{label} is an input of this command (the same file); writing it would destroy "
+            "the input: choose another output file"
+        )
+    return p
+
+
+def write_error(path: str | os.PathLike, exc: OSError, option: str | None = None) -> OutputError:
+    """The one-line :class:`OutputError` for an ``OSError`` met while writing ``path``."""
+    what = exc.strerror or str(exc)
+    where = f" ({exc.filename})" if exc.filename and str(exc.filename) != str(path) else ""
+    return OutputError(f"{_label(option, Path(path))}: cannot write it: {what}{where}; nothing "
+                       "was written")
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[Path], Any], *,
@@ -71,12 +151,10 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Path], Any], *,
     ------
     OutputError
         ``path`` is a symbolic link, a folder or a non-regular file
-        (:func:`lunanet.outputs.check_target`: never replaced), or the folder cannot be made or
+        (:func:`check_target`: never replaced), or the folder cannot be made or
         written (disk full, read-only, a file in the way): the ``OSError`` as one line.
     Whatever else ``write`` raises; the temporary file is removed and ``path`` is left as it was.
     """
-    from lunanet.outputs import check_target, write_error
-
     path = check_target(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -215,8 +293,6 @@ class FolderLock:
             self.folder.mkdir(parents=True, exist_ok=True)
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         except OSError as exc:
-            from lunanet.outputs import write_error
-
             raise write_error(self.path, exc) from None
         self.acquired_at = time.time()
         if fcntl is not None:

@@ -32,13 +32,13 @@ from __future__ import annotations
 
 import json
 import os
-import stat
 import tempfile
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 from lunanet.errors import OutputError
+from lunanet.files import _label, atomic_write, check_target, write_error
 
 __all__ = [
     "IMAGE_SUFFIXES",
@@ -65,10 +65,6 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
 PLOT_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg", ".eps", ".ps", ".tif", ".tiff")
 
 PathLike = str | os.PathLike
-
-
-def _label(option: str | None, path: Path) -> str:
-    return f"{option} {path}" if option else str(path)
 
 
 def _nearest_existing(path: Path) -> Path:
@@ -111,21 +107,6 @@ def _check_location(folder: Path, label: str, min_free_bytes: int) -> None:
             )
 
 
-def _input_ids(inputs: Iterable[PathLike | None]) -> set[tuple[int, int]]:
-    """(device, inode) of every input file (folders and missing paths are skipped)."""
-    ids: set[tuple[int, int]] = set()
-    for i in inputs:
-        if i is None:
-            continue
-        try:
-            st = os.stat(i)
-        except OSError:
-            continue  # a missing input is its reader's error, not the writer's
-        if not stat.S_ISDIR(st.st_mode):
-            ids.add((st.st_dev, st.st_ino))
-    return ids
-
-
 def inputs_in(folder: PathLike | None, *patterns: str) -> list[Path]:
     """The files of ``folder`` (not recursive) that match any of ``patterns`` (``"*.tif"``):
     what a command reads from an input folder. A file given instead of a folder is itself;
@@ -138,63 +119,6 @@ def inputs_in(folder: PathLike | None, *patterns: str) -> list[Path]:
     if not f.is_dir():
         return []
     return sorted({p for pat in patterns for p in f.glob(pat) if p.is_file()})
-
-
-def check_target(
-    path: PathLike,
-    *,
-    option: str | None = None,
-    inputs: Iterable[PathLike | None] = (),
-) -> Path:
-    """Refuse a file target that must not be replaced; cheap (one ``lstat``), no write test.
-
-    Refused: a symbolic link, a folder, a non-regular file (device, FIFO, socket) and an input
-    file of the command (same device and inode; input folders in ``inputs`` are skipped: name
-    their files with :func:`inputs_in`). A missing target, or an existing regular file that is
-    no input, passes. This is what
-    :func:`lunanet.files.atomic_write` runs before every write of the package.
-
-    Raises
-    ------
-    OutputError
-        With a message naming the option, the path and what is accepted.
-    """
-    p = Path(path)
-    label = _label(option, p)
-    if str(path) == "" or p.name in ("", ".", ".."):
-        raise OutputError(f"{label}: not a file name")
-    try:
-        st = os.lstat(p)
-    except (FileNotFoundError, NotADirectoryError):
-        return p  # new file (a file on the way is the location check's or the write's error)
-    except OSError as exc:
-        raise OutputError(f"{label}: cannot inspect it ({exc.strerror or exc})") from None
-    if stat.S_ISLNK(st.st_mode):
-        raise OutputError(
-            f"{label} is a symbolic link (to {os.readlink(p)}); outputs are never written "
-            "through or over links: name the file itself or a new file"
-        )
-    if stat.S_ISDIR(st.st_mode):
-        raise OutputError(f"{label} is a folder; give a file name (e.g. {p / 'out'})")
-    if not stat.S_ISREG(st.st_mode):
-        raise OutputError(
-            f"{label} is not a regular file (a device, FIFO or socket); outputs only create "
-            "or replace regular files"
-        )
-    if (st.st_dev, st.st_ino) in _input_ids(inputs):
-        raise OutputError(
-            f"{label} is an input of this command (the same file); writing it would destroy "
-            "the input: choose another output file"
-        )
-    return p
-
-
-def write_error(path: PathLike, exc: OSError, option: str | None = None) -> OutputError:
-    """The one-line :class:`OutputError` for an ``OSError`` met while writing ``path``."""
-    what = exc.strerror or str(exc)
-    where = f" ({exc.filename})" if exc.filename and str(exc.filename) != str(path) else ""
-    return OutputError(f"{_label(option, Path(path))}: cannot write it: {what}{where}; nothing "
-                       "was written")
 
 
 def check_output_file(
@@ -340,8 +264,6 @@ def write_with(
     pathlib.Path
         ``path``.
     """
-    from lunanet.files import atomic_write
-
     p = check_target(path, option=option, inputs=inputs)
     try:
         return atomic_write(p, write, suffix=suffix, mode=mode)
