@@ -18,6 +18,17 @@ the perturbed start's over the same trajectories, and every trajectory's error o
 average; the identifier needs 4 that agree); ``faults``: no divergence that is not detected and
 recovered, and the mean final error within 1.5x the fault-free (perturbed) figure.
 
+What the images can give: ``catalog_craters_first10`` counts the distinct catalog craters
+(rim at least 5 px across: the identifier's ``min_radius_px``) in view in the first 10 frames
+at the true poses. A trajectory with fewer than 4 cannot be identified within 10 frames at the
+single-frame standard (4 agreeing craters) however the frames are combined; with 1 in view no
+identity can be told at all (thousands of catalog craters share its diameter).
+``acquirable_within_10`` counts the others. The navigator acquires from single-frame
+identifications or, where frames show only 3 catalog craters, from a multi-frame
+confirmation (:func:`lunanet.identify.confirm_track`, ``RecoveryParams.acquire_multi_frame``);
+``multi_frame_acquisitions`` counts those, and ``wrong_acquisitions`` the lost starts whose
+error at acquisition exceeded 5 km.
+
 A *divergence* (from the truth, which the navigator never sees) is a run of frames whose
 6-D NEES exceeds 50 (chi-square, 6 dof: p = 5e-9): the filter is wrong and sure of it (a large
 error with a large covariance, a start not yet converged, is not one). It is *detected* when
@@ -31,9 +42,15 @@ second fault trial per seed, ``faults_coast``, runs with ``[recovery]
 fallback_position_sigma_m = 0`` (coast while identification refuses, instead of tracking
 with an inflated covariance) for that comparison.
 
+Wrong-catalog check (``--catalog-shift-deg X``): lost starts only, against the navigation
+catalog turned by ``X`` degrees of longitude, so that none of the craters in view is where the
+catalog puts it: every acquisition is wrong. It counts the acquisitions (single-frame or
+multi-frame) and the accepted single-frame identifications (``fix`` events).
+
 Run: ``python -m benchmarks.bench_faults [--trajectories 20] [--frames 60] [--seed 1000]
-[--detector truth] [--world synthetic] [--spurious 0.2] [--json PATH]``. Writes
-``benchmarks/results/bench_faults.json`` (or ``--json``) and prints a table.
+[--detector truth] [--world synthetic] [--spurious 0.2] [--only-lost]
+[--catalog-shift-deg X] [--json PATH]``. Writes ``benchmarks/results/bench_faults.json`` (or
+``--json``) and prints a table.
 """
 
 from __future__ import annotations
@@ -66,6 +83,8 @@ FAULTS = dict(
 NEES_DIVERGED = 50.0
 HELD_OUT_BANDS_DEG = ((75.0, 105.0), (150.0, 180.0))
 BAND_MARGIN_DEG = 3.0  # > the frame's half-footprint (~2.3 deg at 120 km)
+WRONG_ACQUISITION_M = 5000.0  # error at acquisition beyond which the identification was wrong
+BOUND_FRAMES = 10
 DENSE_CRATERS = 5.0  # "dense": the perturbed twin fused >= 5 catalog craters per frame on
 # average (issue 16's identification target is set on frames with >= 5 detected catalog craters)
 
@@ -122,6 +141,22 @@ def analyse_faults(trial) -> dict:
         "false_alarms": int(sum(not x for x in near)),
         "faults": trial.meta.get("faults"),
     }
+
+
+def catalog_craters_in_view(config, seed: int, frames: int = BOUND_FRAMES,
+                            min_diameter_px: float = 5.0) -> int:
+    """Distinct catalog craters of at least ``min_diameter_px`` in view over the first
+    ``frames`` frames of a trajectory, at the true poses (what identification can use)."""
+    from lunanet.catalog import visible_craters
+    from lunanet.sim.trial import TrajectorySetup, navigation_catalog
+
+    setup = TrajectorySetup(config, seed)
+    cat = navigation_catalog(setup.world)
+    seen: set[int] = set()
+    for pose in setup.poses[:frames]:
+        idx, _ = visible_craters(cat, setup.camera, pose, min_diameter_px=min_diameter_px)
+        seen.update(int(i) for i in idx)
+    return len(seen)
 
 
 def clear_seeds(config, first: int, count: int) -> list[int]:
@@ -181,7 +216,12 @@ def run(args) -> dict:
                 if name == "perturbed":
                     row[name]["craters_per_frame"] = r.craters_per_frame
                 if name == "lost":
+                    acq = [e for e in r.meta["nav_events"] if e["kind"] == "acquired"]
                     row[name]["acquired_frame"] = r.meta.get("acquired_frame")
+                    row[name]["acquired_by"] = acq[0]["reason"] if acq else None
+                    row[name]["error_at_acquisition_m"] = float(err[acq[0]["frame"]]) \
+                        if acq else None
+                    row[name]["catalog_craters_first10"] = catalog_craters_in_view(cfg, seed)
                     row[name]["detections_first10_mean"] = float(np.mean(
                         r.craters_detected[:10]))
                     row[name]["resets"] = sum(e["kind"] == "reset"
@@ -250,6 +290,16 @@ def summarise(rows, args) -> dict:
             "dense_acquired_within_10": int(sum(a is not None and a <= 10
                                                 for a, d in zip(acq, dense, strict=True) if d)),
             "resets": int(sum(r["lost"]["resets"] for r in rows)),
+            "acquirable_within_10": int(sum(r["lost"]["catalog_craters_first10"] >= 4
+                                            for r in rows)),
+            "acquirable_acquired_within_10": int(sum(
+                a is not None and a <= 10 for a, r in zip(acq, rows, strict=True)
+                if r["lost"]["catalog_craters_first10"] >= 4)),
+            "multi_frame_acquisitions": int(sum(
+                (r["lost"]["acquired_by"] or "").startswith("confirmed") for r in rows)),
+            "wrong_acquisitions": int(sum(
+                (r["lost"]["error_at_acquisition_m"] or 0.0) > WRONG_ACQUISITION_M
+                for r in rows)),
             "target_met": lost_ok,
         },
         "trials": rows,
@@ -304,6 +354,10 @@ def print_table(s: dict) -> None:
                                                f" m (x{lo['mean_final_ratio']:.2f})"),
         ("lost: last-10-frame error ratio, max / median", f"{lo['last10_ratio_max']:.2f} / "
                                                           f"{lo['last10_ratio_median']:.2f}"),
+        ("lost: same, trajectories with >= 4 catalog craters in view in frames 0-9",
+         f"{lo['acquirable_acquired_within_10']} / {lo['acquirable_within_10']}"),
+        ("lost: multi-frame acquisitions / wrong acquisitions (> 5 km)",
+         f"{lo['multi_frame_acquisitions']} / {lo['wrong_acquisitions']}"),
         ("lost: target", "met" if lo["target_met"] else "NOT met"),
     ]
     if "faults_run" not in s:
@@ -346,6 +400,53 @@ def _no_nan(x):
     return x
 
 
+def run_wrong_catalog(args) -> dict:
+    """Lost starts against a catalog turned by ``args.catalog_shift_deg`` in longitude."""
+    import lunanet.sim.trial as trial
+    from lunanet.catalog import CraterCatalog
+
+    cfg = ScenarioConfig.from_dict(dict(frames=args.frames, detectors=[args.detector],
+                                        brightness=[1.0], world=args.world, init="lost"))
+    seeds = clear_seeds(cfg, args.seed, args.trajectories)
+    original = trial.navigation_catalog
+
+    def shifted(world):
+        c = original(world)
+        lon = (c.lon_deg + args.catalog_shift_deg + 180.0) % 360.0 - 180.0
+        return CraterCatalog(c.lat_deg, lon, c.diameter_km, c.source, c.tag)
+
+    rows = []
+    trial.navigation_catalog = shifted
+    try:
+        for seed in seeds:
+            r = trial.run_trial(cfg, args.detector, 1.0, seed)
+            ev = r.meta["nav_events"]
+            acq = [e for e in ev if e["kind"] == "acquired"]
+            rows.append({"seed": seed, "acquired_frame": acq[0]["frame"] if acq else None,
+                         "acquired_by": acq[0]["reason"] if acq else None,
+                         "single_frame_fixes": sum(e["kind"] == "fix" for e in ev)})
+            print(f"seed {seed}: acquired {rows[-1]['acquired_frame']}, "
+                  f"{rows[-1]['single_frame_fixes']} single-frame fixes", flush=True)
+    finally:
+        trial.navigation_catalog = original
+    acquired = [r for r in rows if r["acquired_frame"] is not None]
+    return {
+        "benchmark": "bench_faults wrong catalog",
+        "command": (f"python -m benchmarks.bench_faults --catalog-shift-deg "
+                    f"{args.catalog_shift_deg:g} --trajectories {args.trajectories} --frames "
+                    f"{args.frames} --seed {args.seed} --detector {args.detector} --world "
+                    f"{args.world}"),
+        "trajectories": len(rows),
+        "frames": args.frames,
+        "lost_frames": len(rows) * args.frames,
+        "wrong_acquisitions": len(acquired),
+        "wrong_multi_frame_acquisitions": sum((r["acquired_by"] or "").startswith("confirmed")
+                                              for r in acquired),
+        "wrong_single_frame_fixes": int(sum(r["single_frame_fixes"] for r in rows)),
+        "trials": rows,
+    }
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trajectories", type=int, default=20)
@@ -356,8 +457,22 @@ def main(argv=None) -> None:
     ap.add_argument("--spurious", type=float, default=0.2)
     ap.add_argument("--only-lost", action="store_true",
                     help="fly only the perturbed and lost starts (no fault trials)")
-    ap.add_argument("--json", type=Path, default=DEFAULT_OUT)
+    ap.add_argument("--catalog-shift-deg", type=float, default=None,
+                    help="wrong-catalog check: lost starts against the catalog turned by this "
+                         "many degrees of longitude (every acquisition is wrong)")
+    ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
+    if args.catalog_shift_deg is not None:
+        out = args.json or DEFAULT_OUT.with_name("bench_faults_wrong_catalog.json")
+        s = _no_nan(run_wrong_catalog(args))
+        out.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out, json.dumps(s, indent=1, allow_nan=False) + "\n")
+        print(f"lost frames {s['lost_frames']}: wrong acquisitions {s['wrong_acquisitions']} "
+              f"({s['wrong_multi_frame_acquisitions']} multi-frame), wrong single-frame "
+              f"identifications {s['wrong_single_frame_fixes']}")
+        print(f"wrote {out}")
+        return
+    args.json = args.json or DEFAULT_OUT
     s = _no_nan(run(args))
     args.json.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.json, json.dumps(s, indent=1, allow_nan=False) + "\n")

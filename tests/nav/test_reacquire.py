@@ -21,6 +21,7 @@ class _Ident:
     position_cov_m2: np.ndarray | None = None
     confidence: float = 0.9
     n_verified: int = 8
+    hypotheses: tuple = ()
 
 
 class _FakeIdentifier:
@@ -39,6 +40,28 @@ class _FakeIdentifier:
             return _Ident(True, "fake: weak evidence")
         p = self.truth[-1] + self.rng.normal(0.0, self.sigma, 3)
         return _Ident(False, "", p, np.eye(3) * self.sigma**2)
+
+
+class _TentativeIdentifier:
+    """Refuses every frame (3 craters agree, 4 needed) but returns the 3-crater pose
+    hypothesis at the frame's true position plus seeded noise, naming ``ids_of(call)``."""
+
+    def __init__(self, truth, ids_of, sigma_m=150.0, seed=0):
+        self.truth = truth
+        self.ids_of = ids_of
+        self.sigma = sigma_m
+        self.rng = np.random.default_rng(seed)
+        self.calls = 0
+
+    def __call__(self, detections, camera, *, altitude_m, attitude=None):
+        from lunanet.identify import Hypothesis
+
+        ids = np.asarray(self.ids_of(self.calls))
+        self.calls += 1
+        p = self.truth[-1] + self.rng.normal(0.0, self.sigma, 3)
+        h = Hypothesis(p, np.eye(3) * self.sigma**2, np.eye(3), np.arange(3), ids, 3, 0.5, 2, 2)
+        return _Ident(True, "only 3 detections agree with the best pose (need 4)",
+                      hypotheses=(h,))
 
 
 def _trajectory(seed=5, frames=30):
@@ -241,3 +264,38 @@ def test_recovery_params_are_checked():
         NavigatorConfig(recovery={"nis_window_frames": 3})
     with pytest.raises(ConfigError, match="velocity"):
         Navigator(Camera(), None, None, position=np.array([1.8e6, 0, 0]), velocity=None)
+
+
+def test_sparse_lost_start_acquires_over_several_frames(catalog):
+    # 3 catalog craters per frame (the single-frame identifier refuses), new ones coming into
+    # view: the multi-frame confirmation acquires once 4 distinct craters lie on one track.
+    tr = _trajectory(seed=8, frames=20)
+    truth = []
+    ident = _TentativeIdentifier(truth, lambda k: [10 + k // 3, 11 + k // 3, 12 + k // 3])
+    nav = Navigator(Camera(), catalog, None, NavigatorConfig(recovery=RecoveryParams()),
+                    position=None, velocity=None, seed=1, identifier=ident)
+    out = _fly(catalog, nav, tr, truth)
+    acquired = [e for e in nav.events if e.kind == "acquired"]
+    assert len(acquired) == 1 and acquired[0].frame == 6, _kinds(nav)
+    assert acquired[0].reason == "confirmed over several frames"
+    assert acquired[0].detail["n_distinct"] >= 4 and acquired[0].detail["fixes"] >= 3
+    assert all(e.mode == "tracking" for e in out[6:])
+    err = [np.linalg.norm(e.position - tr.position[k]) for k, e in enumerate(out)]
+    assert err[6] < 600.0 and err[-1] < 300.0
+
+
+@pytest.mark.parametrize("multi", [True, False])
+def test_sparse_lost_start_refused_without_new_craters_or_multi_frame(catalog, multi):
+    # The same 3 craters in every frame (what a chance match carried along by the motion looks
+    # like) never acquire; nor do new craters with the multi-frame mode off.
+    tr = _trajectory(seed=8, frames=16)
+    truth = []
+    ids_of = (lambda k: [7, 8, 9]) if multi else (lambda k: [10 + k // 3, 11 + k // 3,
+                                                               12 + k // 3])
+    nav = Navigator(Camera(), catalog, None,
+                    NavigatorConfig(recovery=RecoveryParams(acquire_multi_frame=multi)),
+                    position=None, velocity=None, seed=1,
+                    identifier=_TentativeIdentifier(truth, ids_of))
+    out = _fly(catalog, nav, tr, truth)
+    assert all(e.mode == "lost" for e in out)
+    assert not any(e.kind == "acquired" for e in nav.events)

@@ -7,11 +7,15 @@ numpy and scipy only (no torch, no rasterio): it can run where :mod:`lunanet.mat
   refusal);
 * :func:`load_index` / :class:`CatalogIndex`: the catalog pair index, cached on disk under a
   hash of the catalog;
+* :func:`confirm_track` (:mod:`lunanet.identify.sequence`): a multi-frame confirmation of
+  the pose hypotheses of successive frames, for acquisition where single frames show too few
+  catalog craters;
 * :mod:`lunanet.identify.invariants`: projective invariants of coplanar conic pairs
   (Christian et al. 2021).
 """
 
 from lunanet.identify.identify import (
+    Hypothesis,
     Identification,
     IdentifyConfig,
     confidence_from_support,
@@ -32,16 +36,27 @@ from lunanet.identify.invariants import (
     normalize_conics,
     pair_invariants,
 )
+from lunanet.identify.sequence import (
+    SequenceConfig,
+    SequenceFix,
+    TrackConfirmation,
+    confirm_track,
+)
 
 __all__ = [
     "CatalogIndex",
+    "Hypothesis",
     "Identification",
     "IdentifyConfig",
+    "SequenceConfig",
+    "SequenceFix",
+    "TrackConfirmation",
     "build_index",
     "catalog_pair_invariants",
     "catalog_sha256",
     "circle_conics",
     "circle_pair_invariants",
+    "confirm_track",
     "confidence_from_support",
     "identify_craters",
     "index_cache_dir",

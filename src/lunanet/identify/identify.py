@@ -143,6 +143,17 @@ class IdentifyConfig:
         Lead over the best different pose needed to accept.
     distinct_m : float
         Poses farther apart than this (m, on the ground) are different hypotheses.
+    keep_hypotheses_min_verified : int
+        0 (default): off. Else every verified hypothesis with at least this many agreeing
+        detections (>= 3) is returned in :attr:`Identification.hypotheses`, accepted or not,
+        for a multi-frame confirmation (:mod:`lunanet.identify.sequence`); the decision of
+        the call does not change.
+    prominent_radius_px : float
+        A predicted catalog rim at least this large (px), wholly inside the image, is
+        *prominent*: a detector should not miss it, so a hypothesis that predicts prominent
+        rims with no detection has negative evidence against it
+        (:attr:`Hypothesis.n_prominent`; counted only, never used by the single-frame
+        decision).
     """
 
     max_detections: int = 24
@@ -170,6 +181,8 @@ class IdentifyConfig:
     min_verified_unknown_attitude: int = 6
     min_margin: int = 2
     distinct_m: float = 10_000.0
+    keep_hypotheses_min_verified: int = 0
+    prominent_radius_px: float = 6.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -180,13 +193,16 @@ class IdentifyConfig:
         for name in ("max_detections", "max_detections_unknown_attitude",
                      "min_pairs_unknown_attitude", "max_hypotheses",
                      "min_support", "min_verified", "min_verified_unknown_attitude",
-                     "min_margin"):
+                     "min_margin", "keep_hypotheses_min_verified"):
             v = getattr(self, name)
             if int(v) != v:
                 raise ConfigError(f"IdentifyConfig.{name} must be a whole number; got {v!r}")
         if min(self.min_verified, self.min_verified_unknown_attitude) < 3:
             raise ConfigError("IdentifyConfig.min_verified and min_verified_unknown_attitude "
                               "must be >= 3 (a pose has 3 to 4 unknowns)")
+        if 0 < self.keep_hypotheses_min_verified < 3:
+            raise ConfigError("IdentifyConfig.keep_hypotheses_min_verified must be 0 (off) or "
+                              f">= 3; got {self.keep_hypotheses_min_verified!r}")
         if self.vote_radius_m < 500.0:
             raise ConfigError(f"IdentifyConfig.vote_radius_m must be >= 500 m; got "
                               f"{self.vote_radius_m}")
@@ -198,6 +214,43 @@ class IdentifyConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+@dataclass(frozen=True, eq=False)
+class Hypothesis:
+    """One verified pose hypothesis of a frame (accepted or not;
+    :attr:`IdentifyConfig.keep_hypotheses_min_verified`).
+
+    Attributes
+    ----------
+    position_m : numpy.ndarray, shape (3,)
+        Refined camera position, MCMF, m.
+    position_cov_m2 : numpy.ndarray, shape (3, 3), or None
+        Its covariance, m^2 (``sigma^2 (J^T J)^-1`` of the refinement).
+    attitude : numpy.ndarray, shape (3, 3)
+        MCMF -> camera rotation (given or recovered).
+    detection_indices, catalog_ids : numpy.ndarray of int, shape (n,)
+        Detections that agree with the pose and their catalog ids.
+    n_verified : int
+        ``len(detection_indices)``.
+    residual_rms_px : float or None
+        RMS centre residual of the agreeing detections, px.
+    n_prominent : int
+        Catalog rims predicted at this pose with a radius of at least
+        :attr:`IdentifyConfig.prominent_radius_px` wholly inside the image ...
+    n_prominent_matched : int
+        ... and how many of them have an agreeing detection.
+    """
+
+    position_m: np.ndarray = field(repr=False)
+    position_cov_m2: np.ndarray | None = field(repr=False)
+    attitude: np.ndarray = field(repr=False)
+    detection_indices: np.ndarray = field(repr=False)
+    catalog_ids: np.ndarray = field(repr=False)
+    n_verified: int
+    residual_rms_px: float | None
+    n_prominent: int = 0
+    n_prominent_matched: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -239,6 +292,10 @@ class Identification:
         RMS centre residual of the identified detections, px.
     stats : dict
         Counts of the lookup and vote (for logs).
+    hypotheses : tuple of Hypothesis
+        With :attr:`IdentifyConfig.keep_hypotheses_min_verified` > 0: every verified pose
+        with at least that many agreeing detections, best first (also when refused);
+        otherwise empty.
     """
 
     refused: bool
@@ -258,6 +315,7 @@ class Identification:
     residual_rms_px: float | None = None
     detections: np.ndarray = field(default_factory=lambda: np.empty((0, 5)), repr=False)
     stats: dict = field(default_factory=dict, repr=False)
+    hypotheses: tuple = field(default=(), repr=False)
 
     @property
     def n_identified(self) -> int:
@@ -665,6 +723,8 @@ class _Verified:
     attitude: np.ndarray
     cov: np.ndarray | None
     rms_px: float | None
+    n_prominent: int = 0
+    n_prominent_matched: int = 0
 
 
 def _associate(det: np.ndarray, det_r: np.ndarray, pred: np.ndarray, gate_px: float,
@@ -795,6 +855,12 @@ def _verify(cand: _Candidate, det: np.ndarray, det_r: np.ndarray, camera: Camera
             x = x + step
             if np.linalg.norm(step[:3]) < 1.0:
                 break
+    # Prominent predicted rims (negative evidence for a multi-frame confirmation).
+    pr = np.sqrt(ell[:, 2] * ell[:, 3])
+    big = (pr >= cfg.prominent_radius_px) & (ell[:, 0] - pr >= 0) & (ell[:, 1] - pr >= 0) & (
+        ell[:, 0] + pr <= camera.width - 1) & (ell[:, 1] + pr <= camera.height - 1)
+    n_big = int(big.sum())
+    n_big_matched = int(big[b].sum())
     pose = pose_of(x)
     if pose is None:
         return None
@@ -808,15 +874,35 @@ def _verify(cand: _Candidate, det: np.ndarray, det_r: np.ndarray, camera: Camera
             cov = 0.5 * (cov_full[:3, :3] + cov_full[:3, :3].T)
         except np.linalg.LinAlgError:
             cov = None
-    return _Verified(len(di), di, rows, x[:3].copy(), np.array(pose.R), cov, rms)
+    return _Verified(len(di), di, rows, x[:3].copy(), np.array(pose.R), cov, rms, n_big,
+                     n_big_matched)
 
 
 def _refusal(reason: str, t0: float, n_det: int, det: np.ndarray, attitude_known: bool,
-             stats: dict, *, n_verified: int = 0, runner_up: int = 0, n_hyp: int = 0
-             ) -> Identification:
+             stats: dict, *, n_verified: int = 0, runner_up: int = 0, n_hyp: int = 0,
+             hypotheses: tuple = ()) -> Identification:
     return Identification(True, reason, np.empty(0, int), np.empty(0, int), None, None, None,
                           0.0, int(n_verified), (time.perf_counter() - t0) * 1e3,
-                          int(runner_up), n_det, n_hyp, attitude_known, None, det, stats)
+                          int(runner_up), n_det, n_hyp, attitude_known, None, det, stats,
+                          hypotheses)
+
+
+def _hypotheses(results: list[_Verified], catalog: CraterCatalog, cfg: IdentifyConfig
+                ) -> tuple[Hypothesis, ...]:
+    """The verified poses kept for a multi-frame confirmation (best first)."""
+    k = int(cfg.keep_hypotheses_min_verified)
+    if k <= 0:
+        return ()
+    out = []
+    for v in results:
+        if v.n < k:
+            continue
+        order = np.argsort(v.det_idx, kind="stable")
+        out.append(Hypothesis(v.position_m.copy(), None if v.cov is None else v.cov.copy(),
+                              v.attitude.copy(), v.det_idx[order].astype(int),
+                              catalog.ids[v.cat_rows[order]].astype(int), int(v.n), v.rms_px,
+                              int(v.n_prominent), int(v.n_prominent_matched)))
+    return tuple(out)
 
 
 def identify_craters(
@@ -900,9 +986,13 @@ def identify_craters(
     usable &= hit
     n_use = int(usable.sum())
     stats["usable_detections"] = n_use
+    too_few = ""
     if n_use < min_ok:
-        return _refusal(f"only {n_use} usable detections (need {min_ok})", t0, n_det,
-                        det, known, stats)
+        too_few = f"only {n_use} usable detections (need {min_ok})"
+        # Kept hypotheses (multi-frame confirmation) may have fewer agreeing detections: look
+        # for them, but refuse with the same reason whatever they show.
+        if not 0 < cfg.keep_hypotheses_min_verified <= n_use:
+            return _refusal(too_few, t0, n_det, det, known, stats)
     f = camera.focal_px
     diam = 2.0 * semi * np.linalg.norm(g, axis=1) / f  # km
     gsd_km = h / f / 1e3
@@ -929,7 +1019,8 @@ def identify_craters(
     cands = _cluster(hits, cfg, h)
     stats["hypotheses"] = len(cands)
     if not cands:
-        return _refusal("no consistent crater pair in the catalog index", t0, n_det, det,
+        return _refusal(too_few or "no consistent crater pair in the catalog index", t0,
+                        n_det, det,
                         known, stats)
     det_u = det[usable]
     rows_u = np.flatnonzero(usable)
@@ -940,7 +1031,8 @@ def identify_craters(
             v.det_idx = rows_u[v.det_idx]
             results.append(v)
     if not results:
-        return _refusal("no hypothesis could be verified", t0, n_det, det, known, stats,
+        return _refusal(too_few or "no hypothesis could be verified", t0, n_det, det, known,
+                        stats,
                         n_hyp=len(cands))
     # A pose whose refined altitude left the given one by more than 4 sigma is not a camera
     # pose consistent with the inputs: it counts as unverified.
@@ -956,20 +1048,24 @@ def identify_craters(
         if np.linalg.norm(vu - bu) * moon.RADIUS_M > cfg.distinct_m:
             runner = max(runner, v.n)
     stats["verified"] = [int(v.n) for v in results]
+    hyps = _hypotheses(results, cat, cfg)
+    if too_few:
+        return _refusal(too_few, t0, n_det, det, known, stats, hypotheses=hyps)
     if best.n < min_ok:
         return _refusal(f"only {best.n} detections agree with the best pose (need "
                         f"{min_ok})", t0, n_det, det, known, stats,
-                        n_verified=best.n, runner_up=runner, n_hyp=len(results))
+                        n_verified=best.n, runner_up=runner, n_hyp=len(results),
+                        hypotheses=hyps)
     if best.n - runner < cfg.min_margin:
         return _refusal(f"ambiguous: {best.n} detections agree with the best pose and {runner} "
                         f"with another more than {cfg.distinct_m / 1e3:g} km away", t0, n_det,
                         det, known, stats, n_verified=best.n, runner_up=runner,
-                        n_hyp=len(results))
+                        n_hyp=len(results), hypotheses=hyps)
     order = np.argsort(best.det_idx, kind="stable")
     conf = confidence_from_support(best.n, runner, min_ok)
     return Identification(
         False, "", best.det_idx[order].astype(int), cat.ids[best.cat_rows[order]].astype(int),
         best.position_m, best.cov, best.attitude if not known else rot.copy(), conf, best.n,
         (time.perf_counter() - t0) * 1e3, runner, n_det, len(results), known, best.rms_px,
-        det, stats,
+        det, stats, hyps,
     )

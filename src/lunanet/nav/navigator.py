@@ -14,7 +14,12 @@ Recovery (``NavigatorConfig.recovery``, :class:`RecoveryParams`; off by default)
   velocity to the fixes, less the displacement the measured accelerations explain, once
   ``acquire_min_fixes`` fixes span ``acquire_baseline_frames`` frames; fixes inconsistent with
   the fit (chi-square, 3 dof, 0.999) are dropped. Then the EKF starts from that state and
-  covariance and the loop runs as usual.
+  covariance and the loop runs as usual. Where frames show too few catalog craters for an
+  identification (fewer than 4 agreeing), the multi-frame mode (``acquire_multi_frame``, on
+  by default) keeps each frame's 3-crater pose hypotheses and acquires when one ballistic
+  track through them names 4 distinct catalog craters with no ambiguity
+  (:func:`lunanet.identify.confirm_track`; event ``acquired``, reason ``"confirmed over
+  several frames"``).
 * **Divergence detection**: the sum of the filter's accepted NIS over the last
   ``nis_window_frames`` frames with an update is tested against the chi-square bound of its
   degrees of freedom at false-alarm probability ``nis_false_alarm``; and the matches collapse
@@ -115,6 +120,20 @@ class RecoveryParams:
         the chi-square (3 dof) bound of ``ekf.accel_sigma_m_s2`` at this false-alarm
         probability is an outlier: the step propagates with the model instead (event
         ``imu_outlier``). 0: off. Assumes coasting flight (no thrust), as in the scenario.
+    acquire_multi_frame : bool
+        A lost start also confirms tentative identifications over several frames
+        (:func:`lunanet.identify.confirm_track`): every frame's verified pose hypotheses with
+        at least 3 agreeing craters (the identifier's ``Identification.hypotheses``; an
+        identifier that returns none leaves the single-frame rule alone) are kept for
+        ``acquire_window_frames`` frames, and the navigator acquires when one ballistic track
+        through them names at least ``acquire_min_distinct`` distinct catalog craters (the
+        single-frame standard) with ``acquire_min_fixes`` consistent fixes spanning
+        ``acquire_baseline_frames`` frames (:class:`lunanet.identify.SequenceConfig` for the
+        other tests). False: acquisition only from single-frame identifications.
+    acquire_window_frames : int
+        Frames of hypotheses the multi-frame confirmation looks at.
+    acquire_min_distinct : int
+        Distinct catalog craters the confirmed track must name (>= 3).
     fallback_position_sigma_m : float
         When re-acquisition's first identification is refused: the position covariance is
         grown by this sigma squared per axis (m), the velocity's inflated as at a reset, the
@@ -138,11 +157,15 @@ class RecoveryParams:
     holdoff_frames: int = 3
     imu_gate_false_alarm: float = 1e-6
     fallback_position_sigma_m: float = 2000.0
+    acquire_multi_frame: bool = True
+    acquire_window_frames: int = 12
+    acquire_min_distinct: int = 4
 
     def __post_init__(self) -> None:
         ints = {"nis_window_frames": 1, "collapse_frames": 1, "min_predicted_craters": 1,
                 "min_detections": 1, "acquire_baseline_frames": 1, "acquire_min_fixes": 2,
-                "max_reacquire_frames": 1, "holdoff_frames": 0}
+                "max_reacquire_frames": 1, "holdoff_frames": 0, "acquire_window_frames": 2,
+                "acquire_min_distinct": 3}
         for name, lo in ints.items():
             v = getattr(self, name)
             if not (isinstance(v, int | np.integer) and v >= lo):
@@ -369,8 +392,10 @@ class Navigator:
         self._reacquire_tries = 0
         self._inflated = False  # re-acquisition fell back to an inflated covariance
         self._fixes: list[tuple[int, float, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._tentative: list[Any] = []  # SequenceFix of a lost start (multi-frame mode)
         self._dr = np.zeros(6)  # accel-only [V, X] since the first fix (lost start)
         self._dr_cov = np.zeros((6, 6))
+        self._last_ident: Any = None
         self.events: list[NavEvent] = []
         self._pending: list[NavEvent] = []  # logged by predict, returned with the next frame
 
@@ -419,7 +444,7 @@ class Navigator:
                         "tracking" and u.shape == (3,) and np.all(np.isfinite(u)):
                     u = self._gate_imu(u)
                 self.ekf.predict(u, float(dt))
-            elif self._fixes:
+            elif self._fixes or self._tentative:
                 f, q = propagation_matrices(float(dt), self.config.ekf.accel_sigma_m_s2)
                 v = self._dr[:3].copy()
                 self._dr[3:] += v * dt + 0.5 * dt * dt * u
@@ -586,20 +611,27 @@ class Navigator:
 
     def _identify(self, dets: tuple[Ellipse, ...], attitude: np.ndarray, altitude_m: float,
                   timing: dict) -> tuple[Any, str]:
-        """Run the identifier; ``(identification, "")`` or ``(None, why refused)``."""
+        """Run the identifier; ``((p, c, identification), "")`` or ``(None, why refused)``
+        (the last identification result, refused or not: :attr:`_last_ident`)."""
         t0 = time.perf_counter()
         try:
             if self._identifier is None:
-                from lunanet.identify import identify_craters  # lazy: heavy index
+                from lunanet.identify import (
+                    IdentifyConfig,
+                    identify_craters,  # lazy: heavy index
+                )
 
+                keep = 3 if (self._mode == "lost" and self._rp.acquire_multi_frame) else 0
                 ident = identify_craters(list(dets), self.camera, altitude_m=float(altitude_m),
                                          attitude=np.asarray(attitude, float),
-                                         catalog=self.catalog)
+                                         catalog=self.catalog,
+                                         config=IdentifyConfig(keep_hypotheses_min_verified=keep))
             else:
                 ident = self._identifier(list(dets), self.camera, altitude_m=float(altitude_m),
                                          attitude=np.asarray(attitude, float))
         finally:
             timing["identify"] = (time.perf_counter() - t0) * 1e3
+        self._last_ident = ident
         if getattr(ident, "refused", True):
             return None, str(getattr(ident, "reason", "refused")) or "refused"
         p = getattr(ident, "position_m", None)
@@ -633,11 +665,14 @@ class Navigator:
         if altitude_m is None or not np.isfinite(altitude_m) or altitude_m <= 0:
             raise ConfigError("a lost start needs a coarse altitude: step(..., altitude_m=A) "
                               f"with A > 0 m above the 1737.4 km sphere; got {altitude_m!r}")
+        self._last_ident = None
         got, why = self._identify(dets, attitude, altitude_m, timing)
         if got is None:
-            return (self._log("refused", why),)
+            ev = self._log("refused", why)
+            confirmed = self._confirm_tentative()
+            return (ev,) if confirmed is None else (ev, *confirmed)
         p, c, ident = got
-        if not self._fixes:
+        if not self._fixes and not self._tentative:
             self._dr[:] = 0.0
             self._dr_cov[:] = 0.0
         self._fixes.append((self._frame, self._t, p, c, self._dr.copy()))
@@ -657,7 +692,54 @@ class Navigator:
             self._start(v, x, cov)
             events.append(self._log("acquired", "identified, velocity fitted", fixes=used,
                                     velocity_sigma_m_s=np.sqrt(np.diag(cov)[:3]).tolist()))
-        return tuple(events)
+            return tuple(events)
+        confirmed = self._confirm_tentative()
+        return tuple(events) if confirmed is None else (*events, *confirmed)
+
+    def _confirm_tentative(self) -> tuple[NavEvent, ...] | None:
+        """Multi-frame mode of a lost start (:class:`RecoveryParams` ``acquire_multi_frame``):
+        keep this frame's pose hypotheses and acquire when :func:`lunanet.identify.
+        confirm_track` confirms a track through them; the events, or None."""
+        rp = self._rp
+        hyps = tuple(getattr(self._last_ident, "hypotheses", ()) or ())
+        if not rp.acquire_multi_frame or not hyps:
+            return None
+        from lunanet.identify import SequenceConfig, SequenceFix, confirm_track
+
+        if not self._fixes and not self._tentative:
+            self._dr[:] = 0.0
+            self._dr_cov[:] = 0.0
+        for h in hyps:
+            self._tentative.append(SequenceFix(self._frame, self._t, self._dr[3:].copy(), h))
+        first = self._frame - rp.acquire_window_frames + 1
+        self._tentative = [f for f in self._tentative if f.frame >= first]
+        conf = confirm_track(self._tentative, SequenceConfig(
+            min_distinct=rp.acquire_min_distinct, min_fixes=rp.acquire_min_fixes,
+            min_span_frames=rp.acquire_baseline_frames, window_frames=rp.acquire_window_frames,
+            min_position_sigma_m=rp.min_position_sigma_m))
+        if not conf.accepted:
+            return None
+        # The track's fixes replace the single-frame ones (dead reckoning from the same origin).
+        fixes = []
+        for f in conf.fixes:
+            h = f.hypothesis
+            c = 0.5 * (h.position_cov_m2 + h.position_cov_m2.T) + \
+                rp.min_position_sigma_m ** 2 * np.eye(3)
+            dr = np.zeros(6)
+            dr[3:] = f.offset_m
+            fixes.append((f.frame, f.t_s, np.asarray(h.position_m, float), c, dr))
+        saved = self._fixes
+        self._fixes = fixes
+        state = self._fit_velocity()
+        if state is None:
+            self._fixes = saved
+            return None
+        v, x, cov, used = state
+        self._start(v, x, cov)
+        return (self._log("acquired", "confirmed over several frames", fixes=used,
+                          velocity_sigma_m_s=np.sqrt(np.diag(cov)[:3]).tolist(),
+                          **{k: v for k, v in conf.as_dict().items()
+                             if k not in ("accepted", "reason")}),)
 
     def _fit_velocity(self):
         """Weighted least squares of ``p_i - D_i = p0 + v0 tau_i`` over the fixes; the state
@@ -707,6 +789,7 @@ class Navigator:
         self._mode = "tracking"
         self._inflated = False
         self._fixes = []
+        self._tentative = []
         self._nis_window.clear()
         self._collapse = 0
         self._holdoff = self._rp.holdoff_frames

@@ -548,14 +548,18 @@ class _Identifier:
     def __init__(self, catalog: CraterCatalog) -> None:
         self.catalog = catalog
         self._fn = None
+        self._config = None
 
     def __call__(self, detections, camera, *, altitude_m, attitude=None):
         if self._fn is None:
-            from lunanet.identify import identify_craters
+            from lunanet.identify import IdentifyConfig, identify_craters
 
             self._fn = identify_craters
+            # Keep the 3-crater pose hypotheses for the navigator's multi-frame acquisition
+            # (RecoveryParams.acquire_multi_frame); the single-frame decision is unchanged.
+            self._config = IdentifyConfig(keep_hypotheses_min_verified=3)
         return self._fn(detections, camera, altitude_m=altitude_m, attitude=attitude,
-                        catalog=self.catalog)
+                        catalog=self.catalog, config=self._config)
 
 
 def trial_world_info(config: ScenarioConfig) -> dict:
