@@ -11,7 +11,7 @@ import pytest
 
 pytest.importorskip("torch")
 
-from lunanet.detect import train as tr  # noqa: E402
+from lunanet.detect import datasets as tr  # noqa: E402
 
 
 def test_synthetic_key_is_the_key_from_before_the_world_switch():
@@ -52,7 +52,7 @@ def test_synthetic_training_frames_keep_off_the_excluded_bands() -> None:
     """No training frame of any world may see the WAC test strip or the held-out band."""
     from lunanet.camera import Camera
     from lunanet.coverage import footprint_margin_deg, touches_lon_bands
-    from lunanet.detect.train import DatasetConfig, _covered_specs
+    from lunanet.detect.datasets import DatasetConfig, _covered_specs
     from lunanet.protocol import TRAIN_EXCLUDED_LON_DEG
     from lunanet.world import make_world
 

@@ -36,7 +36,6 @@ volumetric medical image segmentation", 3DV 2016 (the Dice loss).
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -51,12 +50,19 @@ import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812
 
-from lunanet.camera import Camera
+from lunanet.detect.datasets import (
+    DatasetConfig,
+    RimDataset,
+    build_dataset,
+    build_wac_dataset,
+    concat_datasets,
+    load_dataset,
+    make_synthetic_dataset,
+)
 from lunanet.detect.postprocess import PostprocessConfig, probability_to_ellipses
 from lunanet.detect.unet import UNet, UNetConfig, count_parameters
 from lunanet.errors import ConfigError, DataNotFoundError, ModelError
 from lunanet.files import atomic_write, atomic_write_text, sha256_file
-from lunanet.protocol import FrameSpec, renderer_sha256, sample_training_specs
 
 __all__ = [
     "DatasetConfig",
@@ -77,319 +83,6 @@ __all__ = [
 #: loader also reads the older ``lunanet-unet/1``: :data:`lunanet.detect.lunanet.WEIGHTS_FORMATS`).
 WEIGHTS_FORMAT = "lunanet-unet/2"
 _READABLE_WEIGHTS_FORMATS = ("lunanet-unet/1", WEIGHTS_FORMAT)
-
-# --------------------------------------------------------------------------------------------
-# Frame specifications and the data set
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class DatasetConfig:
-    """What :func:`build_dataset` renders.
-
-    Parameters
-    ----------
-    n_frames : int
-        Frames in the data set (training plus validation).
-    seed : int
-        Seed of the frame specifications (and the world, unless ``world_seed`` is set).
-    gsd_range_m, sun_el_range_deg : (float, float)
-        Ground sample (m/px) and sun elevation (deg) ranges of
-        :func:`lunanet.protocol.sample_training_specs`.
-    brightness : float
-        Renderer brightness (the protocol trains at 1.0 only).
-    world_seed : int
-        Seed of :func:`lunanet.world.default_world` (the true crater set).
-    mask_width_px : int or None
-        Rim-ring width of the target masks, px (None: the renderer's default of 1 px). Two
-        pixels give the network a target it can localise at CPU-trainable widths; skeleton
-        thinning in post-processing brings the ring back to its centre line.
-    world : {"synthetic", "real"}
-        The world the frames are rendered in (:func:`lunanet.world.make_world`). In the real
-        world only frames that see covered DEM ground and keep their footprint off the
-        real-imagery test strips (``lunanet.protocol.TRAIN_EXCLUDED_LON_DEG``) are kept
-        (see :func:`build_dataset`).
-    dem_dir : str or None
-        The real world's DEM folder (``None``: the usual search, ``$LUNANET_DEM_DIR`` first).
-    exclude_test_bands : bool
-        Keep every frame's footprint off ``TRAIN_EXCLUDED_LON_DEG`` in the synthetic world too
-        (the default: the data rule of the real-imagery protocol). ``False`` reproduces the
-        data sets made before the rule (runs 1-4), whose synthetic frames could see 75-105 E.
-    """
-
-    n_frames: int = 3000
-    seed: int = 0
-    gsd_range_m: tuple[float, float] = (150.0, 1000.0)
-    sun_el_range_deg: tuple[float, float] = (10.0, 60.0)
-    brightness: float = 1.0
-    world_seed: int = 0
-    mask_width_px: int | None = 2
-    world: str = "synthetic"
-    dem_dir: str | None = None
-    exclude_test_bands: bool = True
-
-    def key(self) -> str:
-        """Short hash naming the cache of this configuration.
-
-        ``world = "synthetic"`` and ``dem_dir = None`` are left out of the hashed text, so
-        data sets cached before the world switch keep their keys.
-        """
-        d = asdict(self)
-        if not d["exclude_test_bands"]:  # the frames of data sets made before the rule
-            del d["exclude_test_bands"]
-        if d["world"] == "synthetic":
-            del d["world"]
-        if d["dem_dir"] is None:
-            del d["dem_dir"]
-        blob = json.dumps(d, sort_keys=True).encode()
-        return hashlib.sha256(blob).hexdigest()[:12]
-
-
-@dataclass(frozen=True, eq=False)
-class RimDataset:
-    """Frames, rim masks and true ellipses, in memory.
-
-    Attributes
-    ----------
-    images : numpy.ndarray of uint8, shape (N, H, W)
-    masks : numpy.ndarray of uint8 {0, 1}, shape (N, H, W)
-    truth : numpy.ndarray, shape (K, 5)
-        True ellipses of all frames, concatenated; frame ``i`` owns rows
-        ``offsets[i]:offsets[i + 1]``.
-    catalog_id : numpy.ndarray of int, shape (K,)
-        Catalog row per true crater, -1 for background craters.
-    offsets : numpy.ndarray of int, shape (N + 1,)
-    meta : dict
-        How the data set was made (configuration, frame specifications).
-    """
-
-    images: np.ndarray
-    masks: np.ndarray
-    truth: np.ndarray
-    catalog_id: np.ndarray
-    offsets: np.ndarray
-    meta: dict = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        if self.images.shape != self.masks.shape or self.images.ndim != 3:
-            raise ConfigError(
-                f"images and masks must both be (N, H, W); got {self.images.shape} and "
-                f"{self.masks.shape}"
-            )
-        if len(self.offsets) != len(self.images) + 1 or self.offsets[-1] != len(self.truth):
-            raise ConfigError("truth offsets do not fit the number of frames and ellipses")
-
-    def __len__(self) -> int:
-        return len(self.images)
-
-    def frame_truth(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """True ellipses ``(M, 5)`` and catalog ids ``(M,)`` of frame ``i``."""
-        lo, hi = int(self.offsets[i]), int(self.offsets[i + 1])
-        return self.truth[lo:hi], self.catalog_id[lo:hi]
-
-    def subset(self, index: np.ndarray) -> RimDataset:
-        """The frames ``index`` (in that order)."""
-        idx = np.asarray(index, dtype=int)
-        parts = [self.frame_truth(i) for i in idx]
-        counts = np.array([len(t) for t, _ in parts], dtype=int)
-        offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        truth = np.concatenate([t for t, _ in parts]) if parts else np.empty((0, 5))
-        cid = np.concatenate([c for _, c in parts]) if parts else np.empty(0, dtype=np.int64)
-        return RimDataset(self.images[idx], self.masks[idx], truth.reshape(-1, 5),
-                          cid.astype(np.int64), offsets, dict(self.meta))
-
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write a compressed ``.npz`` atomically."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        return atomic_write(path, lambda tmp: np.savez_compressed(
-            tmp, images=self.images, masks=self.masks, truth=self.truth,
-            catalog_id=self.catalog_id, offsets=self.offsets,
-            meta=np.array(json.dumps(self.meta)),
-        ), suffix=".npz")
-
-
-def load_dataset(path: str | os.PathLike) -> RimDataset:
-    """Read a data set written by :meth:`RimDataset.save`."""
-    path = Path(path)
-    if not path.is_file():
-        raise DataNotFoundError(f"no data set at {path}")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return RimDataset(z["images"], z["masks"], z["truth"], z["catalog_id"],
-                              z["offsets"], json.loads(str(z["meta"])))
-    except (OSError, KeyError, ValueError) as exc:
-        raise ConfigError(f"{path} is not a LunaNet training data set ({exc})") from exc
-
-
-def build_dataset(
-    config: DatasetConfig,
-    *,
-    camera: Camera | None = None,
-    cache: str | os.PathLike | None = None,
-    progress: bool = True,
-) -> RimDataset:
-    """Render the training data set, or read it from ``cache`` when made with this config.
-
-    Each frame is :func:`lunanet.render.render_frame` at a :class:`lunanet.protocol.FrameSpec`
-    from :func:`lunanet.protocol.sample_training_specs` (region ``"train"``); the target is
-    its rim-ring mask.
-    In the real world (``config.world``) the specifications are drawn in a larger set and the
-    first ``n_frames`` that see only covered DEM ground
-    (:func:`lunanet.coverage.frame_covered`) and keep their footprint off
-    ``TRAIN_EXCLUDED_LON_DEG`` are kept, in order.
-    """
-    from tqdm.auto import tqdm
-
-    from lunanet.render import Sun, render_frame
-    from lunanet.world import make_world
-
-    if cache is not None and Path(cache).is_file():
-        ds = load_dataset(cache)
-        if ds.meta.get("config_key") == config.key():
-            return ds
-    cam = camera or Camera()
-    world = make_world(config.world, seed=config.world_seed, dem_dir=config.dem_dir)
-    if config.world == "synthetic" and not config.exclude_test_bands:
-        specs = sample_training_specs(config.n_frames, config.seed, region="train", camera=cam,
-                                      gsd_range_m=config.gsd_range_m,
-                                      sun_elevation_deg=config.sun_el_range_deg)
-    else:
-        specs = _covered_specs(config, cam, world)
-    kwargs: dict[str, Any] = {}
-    if config.mask_width_px is not None:
-        kwargs["mask_width_px"] = config.mask_width_px
-    images = np.empty((len(specs), cam.height, cam.width), np.uint8)
-    masks = np.empty_like(images)
-    truths, cids = [], []
-    for i, spec in enumerate(tqdm(specs, desc="rendering", disable=not progress)):
-        frame = render_frame(spec.pose, cam, Sun(spec.sun_elevation_deg, spec.sun_azimuth_deg),
-                             config.brightness, spec.render_seed, world=world, **kwargs)
-        images[i] = frame.image
-        masks[i] = frame.mask
-        truths.append(np.asarray(frame.truth.ellipses, dtype=float).reshape(-1, 5))
-        cids.append(np.asarray(frame.truth.catalog_id, dtype=np.int64).reshape(-1))
-    counts = np.array([len(t) for t in truths])
-    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    meta = {
-        "config": asdict(config),
-        "config_key": config.key(),
-        "renderer_sha256": renderer_sha256(),
-        "camera": {"width": cam.width, "height": cam.height, "fov_deg": cam.fov_deg},
-        "specs": [s.to_dict() for s in specs],
-        "source": "render_frame",
-    }
-    ds = RimDataset(images, masks, np.concatenate(truths).reshape(-1, 5),
-                    np.concatenate(cids), offsets, meta)
-    if cache is not None:
-        ds.save(cache)
-    return ds
-
-
-def _covered_specs(config: DatasetConfig, cam: Camera, world: Any) -> list[FrameSpec]:
-    """The first ``config.n_frames`` training specifications allowed in the world.
-
-    Allowed: the footprint keeps off ``TRAIN_EXCLUDED_LON_DEG`` (the real-imagery test strip
-    and the held-out band: no training frame of any world may see them) and, in a real world,
-    sees only covered DEM ground.
-
-    Drawn from one larger set (its size from the share allowed in a probe set of 2,000), so
-    the result depends on the configuration only.
-    """
-    from lunanet.coverage import (
-        footprint_margin_deg,
-        frame_covered,
-        touches_lon_bands,
-        world_coverage,
-    )
-    from lunanet.orbit import inside_coverage
-    from lunanet.protocol import TRAIN_EXCLUDED_LON_DEG
-
-    boxes = world_coverage(world)
-
-    def allowed_all(specs: list[FrameSpec]) -> list[bool]:
-        # The frame centre first (vectorised, cheap), then the whole footprint.
-        lat = np.array([s.lat_deg for s in specs])
-        lon = np.array([s.lon_deg for s in specs])
-        if boxes is None:
-            centre = np.ones(len(specs), bool)
-        else:
-            centre = inside_coverage(lat, lon, boxes) if len(specs) else np.zeros(0, bool)
-        out = []
-        for s, ok in zip(specs, centre, strict=True):
-            if ok:
-                margin = footprint_margin_deg(cam, s.alt_km)
-                ok = (not touches_lon_bands(s.lat_deg, s.lon_deg, margin,
-                                            TRAIN_EXCLUDED_LON_DEG)
-                      and (boxes is None or frame_covered(world, s.pose, cam)))
-            out.append(bool(ok))
-        return out
-
-    kw = {"region": "train", "camera": cam, "gsd_range_m": config.gsd_range_m,
-          "sun_elevation_deg": config.sun_el_range_deg}
-    n = int(config.n_frames)
-    probe = sample_training_specs(2000, config.seed, **kw)
-    share = sum(allowed_all(probe)) / len(probe)
-    if n and share == 0:
-        raise ConfigError(
-            f"no training frame fits the real world's DEM ({world.dem.info()['source']}, "
-            f"bounds {world.dem.bounds_deg()} deg) off the test longitudes "
-            f"{list(TRAIN_EXCLUDED_LON_DEG)} (0 of 2000 drawn); point LUNANET_DEM_DIR at a "
-            "larger DEM or use the synthetic world"
-        )
-    draw = sample_training_specs(int(np.ceil(1.3 * n / max(share, 1e-9))) + 64, config.seed,
-                                 **kw)
-    kept = [s for s, ok in zip(draw, allowed_all(draw), strict=True) if ok][:n]
-    if len(kept) < n:  # pragma: no cover - 1.3x the expected share plus 64 spare draws
-        raise ConfigError(f"only {len(kept)} of {n} training frames fit the real world's DEM; "
-                          "ask for fewer frames")
-    return kept
-
-
-def _draw_ring(img: np.ndarray, e: np.ndarray, value: float, thickness: int) -> None:
-    x, y, a, b, t = e
-    tt = np.linspace(0.0, 2 * np.pi, max(32, int(8 * a)), endpoint=False)
-    px = x + a * np.cos(tt) * np.cos(t) - b * np.sin(tt) * np.sin(t)
-    py = y + a * np.cos(tt) * np.sin(t) + b * np.sin(tt) * np.cos(t)
-    pts = np.round(np.stack([px, py], axis=-1) * 16).astype(np.int32)
-    cv2.polylines(img, [pts], True, value, thickness=thickness, lineType=cv2.LINE_8, shift=4)
-
-
-def make_synthetic_dataset(n: int, seed: int, *, size: int = 64, max_craters: int = 4,
-                           ring_width_px: int = 2) -> RimDataset:
-    """Tiny frames of shaded bowls and their rim masks, for tests and smoke runs (no renderer).
-
-    Each crater is a bowl lit from a random azimuth (bright on one inner wall, dark on the
-    other) with radius 4 to ``size / 5`` px; the mask is its rim ring, ``ring_width_px`` wide.
-    Deterministic for ``seed``.
-    """
-    rng = np.random.default_rng(seed)
-    images = np.empty((n, size, size), np.uint8)
-    masks = np.zeros((n, size, size), np.uint8)
-    truths, cids = [], []
-    yy, xx = np.mgrid[0:size, 0:size].astype(np.float32)
-    for i in range(n):
-        img = np.full((size, size), 0.45, np.float32)
-        az = rng.uniform(0, 2 * np.pi)
-        k = int(rng.integers(1, max_craters + 1))
-        rows = []
-        for _ in range(k):
-            r = rng.uniform(4.0, max(4.5, size / 5))
-            cx, cy = rng.uniform(r, size - 1 - r, 2)
-            d = np.hypot(xx - cx, yy - cy)
-            inside = d < r
-            shade = ((xx - cx) * np.cos(az) + (yy - cy) * np.sin(az)) / r
-            img[inside] += 0.3 * shade[inside]
-            rows.append([cx, cy, r, r, 0.0])
-            _draw_ring(masks[i], np.array(rows[-1]), 1, ring_width_px)
-        img += rng.normal(0.0, 0.02, img.shape).astype(np.float32)
-        images[i] = np.clip(img * 255.0, 0, 255).astype(np.uint8)
-        truths.append(np.array(rows, dtype=float))
-        cids.append(np.arange(k, dtype=np.int64))
-    offsets = np.concatenate([[0], np.cumsum([len(t) for t in truths])]).astype(np.int64)
-    meta = {"source": "synthetic", "seed": int(seed), "size": int(size)}
-    return RimDataset(images, masks, np.concatenate(truths), np.concatenate(cids), offsets, meta)
-
 
 # --------------------------------------------------------------------------------------------
 # Loss and batches
@@ -727,7 +420,6 @@ def _run_dataset(cfg: TrainConfig, *, progress: bool) -> RimDataset:
     if not (cfg.wac_frames or cfg.wac_val_frames or cfg.extra_datasets):
         return rendered
     from lunanet.catalog import load_catalog
-    from lunanet.detect.datasets import build_wac_dataset, concat_datasets
 
     cat = load_catalog()
     parts = [rendered]
