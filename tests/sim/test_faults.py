@@ -211,3 +211,19 @@ def test_bad_fault_and_recovery_tables_are_one_line_errors(tmp_path, text, words
     with pytest.raises(ConfigError, match=words) as info:
         load_config(p)
     assert "\n" not in str(info.value)
+
+
+def test_recovery_toml_reaches_the_navigator(tmp_path):
+    """Every [recovery] setting of the TOML ends up in the navigator's RecoveryParams (the
+    multi-frame acquisition switch included)."""
+    from lunanet.sim.trial import TrajectorySetup
+
+    p = tmp_path / "s.toml"
+    p.write_text('init = "lost"\nframes = 8\n[recovery]\nacquire_multi_frame = false\n'
+                 "acquire_window_frames = 7\nacquire_min_distinct = 5\nnis_window_frames = 9\n")
+    params = TrajectorySetup(load_config(p), 1).recovery_params()
+    assert params.acquire_multi_frame is False
+    assert (params.acquire_window_frames, params.acquire_min_distinct) == (7, 5)
+    assert params.nis_window_frames == 9
+    default = TrajectorySetup(load_config(init="lost", frames=8), 1).recovery_params()
+    assert default.acquire_multi_frame is True and default.acquire_window_frames == 12

@@ -498,6 +498,9 @@ class RecoveryConfig(_Model):
     min_position_sigma_m: float = _finite(50.0, gt=0.0, le=1e6)
     acquire_baseline_frames: int = Field(6, ge=1, le=1000, strict=True)
     acquire_min_fixes: int = Field(3, ge=2, le=1000, strict=True)
+    acquire_multi_frame: bool = True
+    acquire_window_frames: int = Field(12, ge=2, le=1000, strict=True)
+    acquire_min_distinct: int = Field(4, ge=3, le=1000, strict=True)
     max_reacquire_frames: int = Field(20, ge=1, le=100_000, strict=True)
     holdoff_frames: int = Field(3, ge=0, le=1000, strict=True)
     imu_gate_false_alarm: float = _finite(1e-6, ge=0.0, lt=0.5)
