@@ -18,9 +18,12 @@ from lunanet.identify.identify import (
     Hypothesis,
     Identification,
     IdentifyConfig,
+    chance_p_value,
+    clutter_extra,
     confidence_from_support,
     identify_craters,
     nadir_heading_attitude,
+    prominent_needed,
 )
 from lunanet.identify.index import (
     CatalogIndex,
@@ -54,7 +57,9 @@ __all__ = [
     "build_index",
     "catalog_pair_invariants",
     "catalog_sha256",
+    "chance_p_value",
     "circle_conics",
+    "clutter_extra",
     "circle_pair_invariants",
     "confirm_track",
     "confidence_from_support",
@@ -64,4 +69,5 @@ __all__ = [
     "nadir_heading_attitude",
     "normalize_conics",
     "pair_invariants",
+    "prominent_needed",
 ]

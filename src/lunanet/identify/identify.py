@@ -34,8 +34,17 @@ verify a lost-in-space match, Mortari et al. 2004):
    hypothesis's support.
 5. **Decision.** The best hypothesis is accepted when at least ``min_verified`` detections
    agree and it leads the best *different* pose (more than ``distinct_m`` away) by at least
-   ``min_margin``; otherwise the call refuses rather than guesses. The position covariance is
-   ``sigma^2 (J^T J)^-1`` of the final Gauss-Newton step (``sigma``: the larger of
+   ``min_margin``. Agreement counting alone is fooled by clutter: among tens of uncatalogued
+   craters, chance gives 4 to 5 agreements with some wrong pose (against a catalog rotated by
+   53 deg, 4.75 % of frames were accepted), and chance agreements grow about in proportion to
+   the detections, so the agreement needed grows with them too (one more per
+   ``clutter_step_detections`` beyond ``clutter_free_detections``). Optionally (off by
+   default: LunaNet misses too many large, degraded rims of real terrain) negative evidence
+   refuses too: of the prominent catalog rims the pose predicts
+   wholly inside the image (radius >= ``prominent_radius_px``), at least
+   ``min_prominent_fraction`` (less ``prominent_misses_allowed``) must have an agreeing
+   detection. Otherwise the call refuses rather than guesses. The position
+   covariance is ``sigma^2 (J^T J)^-1`` of the final Gauss-Newton step (``sigma``: the larger of
    ``pixel_sigma_px`` and the residual RMS), and the confidence grows with the margin and the
    support (:func:`confidence_from_support`).
 
@@ -78,9 +87,12 @@ from lunanet.match import as_detection_array, position_covariance
 __all__ = [
     "Identification",
     "IdentifyConfig",
+    "chance_p_value",
+    "clutter_extra",
     "confidence_from_support",
     "identify_craters",
     "nadir_heading_attitude",
+    "prominent_needed",
 ]
 
 _BIG = 1e9
@@ -152,8 +164,31 @@ class IdentifyConfig:
         A predicted catalog rim at least this large (px), wholly inside the image, is
         *prominent*: a detector should not miss it, so a hypothesis that predicts prominent
         rims with no detection has negative evidence against it
-        (:attr:`Hypothesis.n_prominent`; counted only, never used by the single-frame
-        decision).
+        (:attr:`Hypothesis.n_prominent`).
+    min_prominent_fraction : float
+        Negative evidence in the single-frame decision: the accepted pose must have an
+        agreeing detection on at least this fraction of the prominent rims it predicts
+        (0: off). A wrong pose that gathers its agreements by chance among many uncatalogued
+        craters predicts prominent rims where the image has none (a catalog rotated by 53 deg,
+        training-region frames: 0 of 6, 1 of 11, 2 of 26, 4 of 20 detected), while a right pose
+        has most of them detected (LunaNet detections, training-region frames: at worst 1 of 3,
+        2 of 6, 4 of 10; real terrain, where LunaNet misses many large degraded rims: 1 of 8).
+        0.4 with one miss allowed, chosen on 25 eligible real training-region frames, cut
+        LunaNet's correct identifications on the held-out real frames of ``bench_identify``
+        from 48 to 33 of 50, and 0.2 (none of 88 right identifications of real
+        training-region frames lost) from 48 to 46: real frames' prominent rims are too often
+        missed for this test, so it is off by default (0) and the clutter rule below carries
+        the decision (the option stays, e.g. for synthetic frames).
+    prominent_misses_allowed : int
+        ... less this many misses (a few small frames' detector misses never refuse).
+    clutter_free_detections, clutter_step_detections : int
+        Chance agreements grow with clutter (about in proportion to the usable detections
+        ``N``, each one a chance of falling in some predicted rim's gate): beyond
+        ``clutter_free_detections`` usable detections, one more agreeing detection is needed
+        per ``clutter_step_detections`` (``min_verified + (N - free) // step``; step 0: off).
+        Chosen on training-region frames only (20 and 5: no right identification of LunaNet
+        or truth detections lost there; wrong poses of a rotated catalog had 4 to 5
+        agreements among 27 to 53 detections).
     """
 
     max_detections: int = 24
@@ -183,6 +218,10 @@ class IdentifyConfig:
     distinct_m: float = 10_000.0
     keep_hypotheses_min_verified: int = 0
     prominent_radius_px: float = 6.0
+    min_prominent_fraction: float = 0.0
+    prominent_misses_allowed: int = 1
+    clutter_free_detections: int = 20
+    clutter_step_detections: int = 5
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -193,13 +232,25 @@ class IdentifyConfig:
         for name in ("max_detections", "max_detections_unknown_attitude",
                      "min_pairs_unknown_attitude", "max_hypotheses",
                      "min_support", "min_verified", "min_verified_unknown_attitude",
-                     "min_margin", "keep_hypotheses_min_verified"):
+                     "min_margin", "keep_hypotheses_min_verified", "prominent_misses_allowed",
+                     "clutter_free_detections", "clutter_step_detections"):
             v = getattr(self, name)
             if int(v) != v:
                 raise ConfigError(f"IdentifyConfig.{name} must be a whole number; got {v!r}")
         if min(self.min_verified, self.min_verified_unknown_attitude) < 3:
             raise ConfigError("IdentifyConfig.min_verified and min_verified_unknown_attitude "
                               "must be >= 3 (a pose has 3 to 4 unknowns)")
+        if not 0.0 <= self.min_prominent_fraction <= 1.0:
+            raise ConfigError("IdentifyConfig.min_prominent_fraction must be in [0, 1]; got "
+                              f"{self.min_prominent_fraction!r}")
+        if min(self.clutter_free_detections, self.clutter_step_detections) < 0:
+            raise ConfigError("IdentifyConfig.clutter_free_detections and "
+                              "clutter_step_detections must be >= 0; got "
+                              f"{self.clutter_free_detections!r}, "
+                              f"{self.clutter_step_detections!r}")
+        if self.prominent_misses_allowed < 0:
+            raise ConfigError("IdentifyConfig.prominent_misses_allowed must be >= 0; got "
+                              f"{self.prominent_misses_allowed!r}")
         if 0 < self.keep_hypotheses_min_verified < 3:
             raise ConfigError("IdentifyConfig.keep_hypotheses_min_verified must be 0 (off) or "
                               f">= 3; got {self.keep_hypotheses_min_verified!r}")
@@ -725,6 +776,7 @@ class _Verified:
     rms_px: float | None
     n_prominent: int = 0
     n_prominent_matched: int = 0
+    chance_expected: float = 0.0
 
 
 def _associate(det: np.ndarray, det_r: np.ndarray, pred: np.ndarray, gate_px: float,
@@ -861,6 +913,7 @@ def _verify(cand: _Candidate, det: np.ndarray, det_r: np.ndarray, camera: Camera
         ell[:, 0] + pr <= camera.width - 1) & (ell[:, 1] + pr <= camera.height - 1)
     n_big = int(big.sum())
     n_big_matched = int(big[b].sum())
+    lam = _chance_agreements(det_r, pr, camera, cfg)
     pose = pose_of(x)
     if pose is None:
         return None
@@ -875,7 +928,108 @@ def _verify(cand: _Candidate, det: np.ndarray, det_r: np.ndarray, camera: Camera
         except np.linalg.LinAlgError:
             cov = None
     return _Verified(len(di), di, rows, x[:3].copy(), np.array(pose.R), cov, rms, n_big,
-                     n_big_matched)
+                     n_big_matched, lam)
+
+
+def _chance_agreements(det_r: np.ndarray, pred_r: np.ndarray, camera: Camera,
+                       cfg: IdentifyConfig) -> float:
+    """Expected number of detections that agree with the predicted rims by chance.
+
+    A detection placed at random in the image (uniform density ``1 / (W H)``) falls inside the
+    final gate of predicted rim ``j`` (radius ``g_j = max(gate_px, gate_frac r_j)``, px) with
+    probability ``pi g_j^2 / (W H)``, and counts only if its radius is within ``radius_tol``
+    of ``r_j``; summed over the rims and the detections of matching radius,
+    ``lambda = sum_j pi g_j^2 / (W H) * #{i : |ln(r_i / r_j)| <= ln(1 + radius_tol)}``. The
+    number of chance agreements of a wrong pose is then about Poisson(``lambda``) (clutter:
+    many uncatalogued craters and many predicted rims give many chance agreements).
+
+    Parameters
+    ----------
+    det_r : numpy.ndarray, shape (N,)
+        Radii of the usable detections, px.
+    pred_r : numpy.ndarray, shape (M,)
+        Radii of the catalog rims predicted in view at the pose, px.
+    camera : Camera
+    cfg : IdentifyConfig
+
+    Returns
+    -------
+    float
+        ``lambda`` (detections).
+    """
+    if len(det_r) == 0 or len(pred_r) == 0:
+        return 0.0
+    gate = np.maximum(cfg.gate_px, cfg.gate_frac * pred_r)
+    area = np.pi * gate**2 / float(camera.width * camera.height)
+    ok = np.abs(np.log(det_r[:, None] / pred_r[None, :])) <= np.log1p(cfg.radius_tol)
+    return float(np.sum(area * ok.sum(axis=0)))
+
+
+def clutter_extra(n_usable: int, cfg: IdentifyConfig) -> int:
+    """Agreeing detections needed on top of ``min_verified`` for ``n_usable`` usable
+    detections (:attr:`IdentifyConfig.clutter_step_detections`).
+
+    Parameters
+    ----------
+    n_usable : int
+        Usable detections of the frame.
+    cfg : IdentifyConfig
+
+    Returns
+    -------
+    int
+        ``max(0, (n_usable - clutter_free_detections) // clutter_step_detections)``; 0 when
+        the step is 0.
+    """
+    step = int(cfg.clutter_step_detections)
+    if step <= 0:
+        return 0
+    return max(0, (int(n_usable) - int(cfg.clutter_free_detections)) // step)
+
+
+def prominent_needed(n_prominent: int, cfg: IdentifyConfig) -> int:
+    """Detected prominent rims a pose needs to be accepted
+    (:attr:`IdentifyConfig.min_prominent_fraction`).
+
+    Parameters
+    ----------
+    n_prominent : int
+        Prominent catalog rims predicted wholly inside the image at the pose.
+    cfg : IdentifyConfig
+
+    Returns
+    -------
+    int
+        ``max(0, ceil(fraction * n_prominent) - misses_allowed)``.
+    """
+    if cfg.min_prominent_fraction <= 0.0:
+        return 0
+    need = math.ceil(cfg.min_prominent_fraction * int(n_prominent) - 1e-9)
+    return max(0, need - int(cfg.prominent_misses_allowed))
+
+
+def chance_p_value(n_verified: int, chance_expected: float) -> float:
+    """Probability that chance alone gives at least ``n_verified`` agreeing detections.
+
+    ``P(X >= n)`` for ``X ~ Poisson(chance_expected)`` (:func:`_chance_agreements`).
+
+    Parameters
+    ----------
+    n_verified : int
+        Agreeing detections of a pose.
+    chance_expected : float
+        Expected chance agreements at that pose (>= 0).
+
+    Returns
+    -------
+    float
+        The tail probability, in [0, 1].
+    """
+    from scipy.stats import poisson
+
+    if n_verified <= 0:
+        return 1.0
+    return float(poisson.sf(int(n_verified) - 1, max(float(chance_expected), 1e-12)))
 
 
 def _refusal(reason: str, t0: float, n_det: int, det: np.ndarray, attitude_known: bool,
@@ -948,8 +1102,9 @@ def identify_craters(
     -------
     Identification
         Refused (no identities, no pose) when fewer than ``config.min_verified`` detections
-        agree with the best pose or its lead over the best different pose is below
-        ``config.min_margin``.
+        agree with the best pose, its lead over the best different pose is below
+        ``config.min_margin``, or too few of the prominent catalog rims it predicts were
+        detected (:func:`prominent_needed`: negative evidence).
 
     Raises
     ------
@@ -1048,12 +1203,16 @@ def identify_craters(
         if np.linalg.norm(vu - bu) * moon.RADIUS_M > cfg.distinct_m:
             runner = max(runner, v.n)
     stats["verified"] = [int(v.n) for v in results]
+    stats["chance_expected"] = [round(float(v.chance_expected), 4) for v in results]
+    stats["prominent"] = [[int(v.n_prominent), int(v.n_prominent_matched)] for v in results]
     hyps = _hypotheses(results, cat, cfg)
     if too_few:
         return _refusal(too_few, t0, n_det, det, known, stats, hypotheses=hyps)
-    if best.n < min_ok:
+    need_n = min_ok + clutter_extra(n_use, cfg)
+    if best.n < need_n:
+        why = "" if need_n == min_ok else f": {n_use} usable detections, clutter"
         return _refusal(f"only {best.n} detections agree with the best pose (need "
-                        f"{min_ok})", t0, n_det, det, known, stats,
+                        f"{need_n}{why})", t0, n_det, det, known, stats,
                         n_verified=best.n, runner_up=runner, n_hyp=len(results),
                         hypotheses=hyps)
     if best.n - runner < cfg.min_margin:
@@ -1061,6 +1220,13 @@ def identify_craters(
                         f"with another more than {cfg.distinct_m / 1e3:g} km away", t0, n_det,
                         det, known, stats, n_verified=best.n, runner_up=runner,
                         n_hyp=len(results), hypotheses=hyps)
+    need = prominent_needed(best.n_prominent, cfg)
+    if best.n_prominent_matched < need:
+        return _refusal(f"negative evidence: only {best.n_prominent_matched} of the "
+                        f"{best.n_prominent} prominent catalog rims the best pose predicts were "
+                        f"detected (need {need})", t0, n_det, det, known, stats,
+                        n_verified=best.n, runner_up=runner, n_hyp=len(results),
+                        hypotheses=hyps)
     order = np.argsort(best.det_idx, kind="stable")
     conf = confidence_from_support(best.n, runner, min_ok)
     return Identification(
