@@ -144,11 +144,12 @@ def test_lost_start_needs_an_altitude(catalog):
 
 def test_forced_bad_state_is_detected_and_reset(catalog):
     """A 4 km error with a 20 m covariance: the matches collapse, the fake identifier is
-    called, and the filter is reset at the identified position with the velocity kept."""
+    called, and the filter is reset at the identified position with the velocity kept (here
+    on the first identification: ``reacquire_confirm_fixes=1``)."""
     tr = _trajectory(frames=20)
     truth = []
     ident = _FakeIdentifier(truth, sigma_m=150.0)
-    cfg = NavigatorConfig(recovery=RecoveryParams(holdoff_frames=0))
+    cfg = NavigatorConfig(recovery=RecoveryParams(holdoff_frames=0, reacquire_confirm_fixes=1))
     p0 = np.diag([0.1**2] * 3 + [20.0**2] * 3)
     nav = Navigator(Camera(), catalog, None, cfg, position=tr.position[0] + [4000.0, 0, 0],
                     velocity=tr.velocity[0], covariance=p0, seed=1, identifier=ident)
@@ -170,6 +171,51 @@ def test_forced_bad_state_is_detected_and_reset(catalog):
     assert np.linalg.norm(out[k].position - tr.position[k]) < 1000.0
     assert np.linalg.norm(out[-1].position - tr.position[-1]) < 300.0
     assert out[k].events and out[k].events[-1].kind == "reset"
+
+
+class _JumpingIdentifier(_FakeIdentifier):
+    """A wrong identifier: every answer is off by a different 20-60 km."""
+
+    def __call__(self, detections, camera, *, altitude_m, attitude=None):
+        ident = super().__call__(detections, camera, altitude_m=altitude_m, attitude=attitude)
+        off = self.rng.uniform(-1.0, 1.0, 3)
+        return _Ident(False, "", ident.position_m + 6.0e4 * off / np.linalg.norm(off)
+                      * self.rng.uniform(0.33, 1.0), ident.position_cov_m2)
+
+
+def test_reacquisition_waits_for_two_agreeing_identifications(catalog):
+    """By default a reset needs two identifications that agree after the filter's own motion:
+    the first only inflates the covariance, the second (next frame) resets."""
+    tr = _trajectory(frames=20)
+    truth = []
+    cfg = NavigatorConfig(recovery=RecoveryParams(holdoff_frames=0))
+    p0 = np.diag([0.1**2] * 3 + [20.0**2] * 3)
+    nav = Navigator(Camera(), catalog, None, cfg, position=tr.position[0] + [4000.0, 0, 0],
+                    velocity=tr.velocity[0], covariance=p0, seed=1,
+                    identifier=_FakeIdentifier(truth, sigma_m=150.0))
+    out = _fly(catalog, nav, tr, truth)
+    div = next(e for e in nav.events if e.kind == "divergence")
+    resets = [e for e in nav.events if e.kind == "reset"]
+    assert "awaiting confirmation" in next(e for e in nav.events if e.kind == "refused").reason
+    assert resets[0].reason.startswith("covariance inflated") and resets[0].frame == div.frame
+    ok = next(e for e in resets if e.reason == "identified")
+    assert ok.frame == div.frame + 1
+    assert np.linalg.norm(out[-1].position - tr.position[-1]) < 300.0
+
+
+def test_identifications_that_disagree_never_reset(catalog):
+    """Identifications 20-60 km off in a new direction each frame never agree: no reset from
+    them (with reacquire_confirm_fixes=1 the first would have been taken)."""
+    tr = _trajectory(frames=14)
+    truth = []
+    cfg = NavigatorConfig(recovery=RecoveryParams(holdoff_frames=0, max_reacquire_frames=50))
+    p0 = np.diag([0.1**2] * 3 + [20.0**2] * 3)
+    nav = Navigator(Camera(), catalog, None, cfg, position=tr.position[0] + [4000.0, 0, 0],
+                    velocity=tr.velocity[0], covariance=p0, seed=1,
+                    identifier=_JumpingIdentifier(truth, sigma_m=150.0))
+    _fly(catalog, nav, tr, truth)
+    assert any(e.kind == "divergence" for e in nav.events)
+    assert not [e for e in nav.events if e.kind == "reset" and e.reason == "identified"]
 
 
 def test_nis_window_flags_inconsistent_measurements(catalog):

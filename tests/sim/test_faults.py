@@ -220,10 +220,11 @@ def test_recovery_toml_reaches_the_navigator(tmp_path):
 
     p = tmp_path / "s.toml"
     p.write_text('init = "lost"\nframes = 8\n[recovery]\nacquire_multi_frame = false\n'
-                 "acquire_window_frames = 7\nacquire_min_distinct = 5\nnis_window_frames = 9\n")
+                 "acquire_window_frames = 7\nacquire_min_distinct = 5\nnis_window_frames = 9\n"
+                 "reacquire_confirm_fixes = 3\n")
     params = TrajectorySetup(load_config(p), 1).recovery_params()
     assert params.acquire_multi_frame is False
     assert (params.acquire_window_frames, params.acquire_min_distinct) == (7, 5)
-    assert params.nis_window_frames == 9
+    assert params.nis_window_frames == 9 and params.reacquire_confirm_fixes == 3
     default = TrajectorySetup(load_config(init="lost", frames=8), 1).recovery_params()
     assert default.acquire_multi_frame is True and default.acquire_window_frames == 12

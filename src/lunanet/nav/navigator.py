@@ -111,6 +111,16 @@ class RecoveryParams:
         Fixes needed for a lost start's velocity fit (>= 2; 3 lets a wrong fix show).
     max_reacquire_frames : int
         Frames of failed identification before re-acquisition gives up.
+    reacquire_confirm_fixes : int
+        Identifications that must agree before a re-acquisition resets the filter (1: reset
+        on the first one). A single-frame identification is wrong on about 0.4 % of frames
+        that show no catalog crater (``benchmarks/bench_faults.py --catalog-shift-deg``); a
+        wrong one that agrees with the next, after the filter's own motion between them, is
+        far rarer. Until then the frame counts as refused (covariance inflated once).
+    reacquire_gate_m : float
+        Agreement of two identifications: their positions, each less the filter's position at
+        its frame, differ by at most this (m) plus 3 sigma of both covariances and of the
+        velocity uncertainty over the time between them.
     holdoff_frames : int
         Frames after a start or reset before divergence is tested again.
     imu_gate_false_alarm : float
@@ -160,12 +170,14 @@ class RecoveryParams:
     acquire_multi_frame: bool = True
     acquire_window_frames: int = 12
     acquire_min_distinct: int = 4
+    reacquire_confirm_fixes: int = 2
+    reacquire_gate_m: float = 1000.0
 
     def __post_init__(self) -> None:
         ints = {"nis_window_frames": 1, "collapse_frames": 1, "min_predicted_craters": 1,
                 "min_detections": 1, "acquire_baseline_frames": 1, "acquire_min_fixes": 2,
                 "max_reacquire_frames": 1, "holdoff_frames": 0, "acquire_window_frames": 2,
-                "acquire_min_distinct": 3}
+                "acquire_min_distinct": 3, "reacquire_confirm_fixes": 1}
         for name, lo in ints.items():
             v = getattr(self, name)
             if not (isinstance(v, int | np.integer) and v >= lo):
@@ -391,6 +403,7 @@ class Navigator:
         self._holdoff = self._rp.holdoff_frames
         self._reacquire_tries = 0
         self._inflated = False  # re-acquisition fell back to an inflated covariance
+        self._unconfirmed: tuple[np.ndarray, np.ndarray, float, int] | None = None
         self._fixes: list[tuple[int, float, np.ndarray, np.ndarray, np.ndarray]] = []
         self._tentative: list[Any] = []  # SequenceFix of a lost start (multi-frame mode)
         self._dr = np.zeros(6)  # accel-only [V, X] since the first fix (lost start)
@@ -794,6 +807,7 @@ class Navigator:
         self._collapse = 0
         self._holdoff = self._rp.holdoff_frames
         self._reacquire_tries = 0
+        self._unconfirmed = None
 
     def _check_divergence(self, dets, result, report, accepted) -> tuple[NavEvent, ...]:
         """The divergence tests of one tracking frame; the divergence event, if any."""
@@ -821,6 +835,7 @@ class Navigator:
     def _diverged(self, reason: str, **detail: Any) -> NavEvent:
         self._mode = "reacquiring"
         self._reacquire_tries = 0
+        self._unconfirmed = None
         self._nis_window.clear()
         self._collapse = 0
         return self._log("divergence", reason, **detail)
@@ -832,6 +847,32 @@ class Navigator:
         pv = pv + np.diag(np.maximum(floor - np.diag(pv), 0.0))
         return 0.5 * (pv + pv.T)
 
+    def _confirmed(self, p: np.ndarray, c: np.ndarray) -> bool:
+        """Whether this identification (position ``p``, covariance ``c``) completes
+        ``reacquire_confirm_fixes`` agreeing ones; else it becomes the pending one.
+
+        Two agree when their offsets from the filter's position at their frames differ by at
+        most the gate: the filter's motion between the frames is trusted (a few frames of
+        coasting or wide-prior tracking), not its absolute position."""
+        rp = self._rp
+        if rp.reacquire_confirm_fixes <= 1:
+            return True
+        d = np.asarray(p, dtype=float) - self.ekf.position
+        if self._unconfirmed is not None:
+            d0, c0, t0, n = self._unconfirmed
+            dt = self._t - t0
+            sv = np.sqrt(max(np.trace(self.ekf.velocity_covariance), 0.0))
+            gate = rp.reacquire_gate_m + 3.0 * (np.sqrt(max(np.trace(c) + np.trace(c0), 0.0))
+                                                + sv * dt)
+            if np.linalg.norm(d - d0) <= gate:
+                if n + 1 >= rp.reacquire_confirm_fixes:
+                    self._unconfirmed = None
+                    return True
+                self._unconfirmed = (d, np.asarray(c, dtype=float), self._t, n + 1)
+                return False
+        self._unconfirmed = (d, np.asarray(c, dtype=float), self._t, 1)
+        return False
+
     def _reacquire(self, dets, attitude, timing) -> tuple[tuple[NavEvent, ...], bool]:
         """One frame of re-acquisition: identify and reset; else (the first time) inflate the
         covariance and track with that wide prior, or coast; give up after
@@ -841,6 +882,9 @@ class Navigator:
         got, why = (None, "too few detections") if len(dets) < rp.min_detections else \
             self._identify(dets, attitude, float(np.linalg.norm(self.ekf.position)
                                                  - moon.RADIUS_M), timing)
+        if got is not None and not self._confirmed(got[0], got[1]):
+            got, why = None, (f"identified, awaiting confirmation ({self._unconfirmed[3]} of "
+                              f"{rp.reacquire_confirm_fixes} agreeing identifications)")
         if got is None:
             events = [self._log("refused", why)]
             if not self._inflated and rp.fallback_position_sigma_m > 0:

@@ -501,6 +501,8 @@ class RecoveryConfig(_Model):
     acquire_multi_frame: bool = True
     acquire_window_frames: int = Field(12, ge=2, le=1000, strict=True)
     acquire_min_distinct: int = Field(4, ge=3, le=1000, strict=True)
+    reacquire_confirm_fixes: int = Field(2, ge=1, le=100, strict=True)
+    reacquire_gate_m: float = _finite(1000.0, ge=0.0, le=1e6)
     max_reacquire_frames: int = Field(20, ge=1, le=100_000, strict=True)
     holdoff_frames: int = Field(3, ge=0, le=1000, strict=True)
     imu_gate_false_alarm: float = _finite(1e-6, ge=0.0, lt=0.5)

@@ -273,6 +273,8 @@ class TrajectorySetup:
             acquire_multi_frame=r.acquire_multi_frame,
             acquire_window_frames=r.acquire_window_frames,
             acquire_min_distinct=r.acquire_min_distinct,
+            reacquire_confirm_fixes=r.reacquire_confirm_fixes,
+            reacquire_gate_m=r.reacquire_gate_m,
             max_reacquire_frames=r.max_reacquire_frames,
             holdoff_frames=r.holdoff_frames,
             imu_gate_false_alarm=r.imu_gate_false_alarm,
