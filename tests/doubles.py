@@ -2,19 +2,35 @@
 
 :func:`synthetic_trial` stands in for :func:`lunanet.sim.trial.run_trial` in the tests of the
 Monte Carlo engine, of run persistence and of the report: it has the same signature and output
-layout, runs no simulation and costs microseconds.
+layout, runs no simulation and costs microseconds. :class:`FakeIdentification` is what a fake
+lost-in-space identifier returns to the navigator (the fields it reads of
+:class:`lunanet.identify.Identification`).
 """
 
 from __future__ import annotations
 
 import zlib
+from dataclasses import dataclass
 
 import numpy as np
 
 from lunanet.sim.results import TrialResult
 from lunanet.sim.scenario import ScenarioConfig
 
-__all__ = ["synthetic_trial"]
+__all__ = ["FakeIdentification", "synthetic_trial"]
+
+
+@dataclass
+class FakeIdentification:
+    """An identification result as the navigator reads it (refused, or a position fix)."""
+
+    refused: bool
+    reason: str = ""
+    position_m: np.ndarray | None = None
+    position_cov_m2: np.ndarray | None = None
+    confidence: float = 0.9
+    n_verified: int = 8
+    hypotheses: tuple = ()
 
 _SYNTHETIC = {
     # detector: (final per-axis position sigma m, velocity sigma m/s, mean track length,

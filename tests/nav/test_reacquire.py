@@ -1,27 +1,16 @@
 """Lost start, divergence detection and re-acquisition of the Navigator, with a fake
 identifier (so these tests do not depend on :mod:`lunanet.identify`)."""
 
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
+from doubles import FakeIdentification as _Ident
 from lunanet.camera import Camera, Ellipse, nadir_pose, project_craters
 from lunanet.catalog import visible_craters
 from lunanet.errors import ConfigError
 from lunanet.nav.navigator import Navigator, NavigatorConfig, RecoveryParams
 from lunanet.orbit import circular_orbit_state, propagate, sample_initial_conditions
-
-
-@dataclass
-class _Ident:
-    refused: bool
-    reason: str = ""
-    position_m: np.ndarray | None = None
-    position_cov_m2: np.ndarray | None = None
-    confidence: float = 0.9
-    n_verified: int = 8
-    hypotheses: tuple = ()
 
 
 class _FakeIdentifier:

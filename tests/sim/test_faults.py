@@ -1,11 +1,11 @@
 """Fault injection (``[faults]``), the lost start and recovery in trials (issue 16)."""
 
 import json
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
+from doubles import FakeIdentification as _Ident
 from lunanet import moon
 from lunanet.errors import ConfigError
 from lunanet.sim import trial as trial_mod
@@ -30,16 +30,6 @@ def _cfg(**kw):
                 world="synthetic")
     base.update(kw)
     return ScenarioConfig.from_dict(base)
-
-
-@dataclass
-class _Ident:
-    refused: bool
-    reason: str = ""
-    position_m: np.ndarray | None = None
-    position_cov_m2: np.ndarray | None = None
-    confidence: float = 0.9
-    n_verified: int = 6
 
 
 class _NadirOracle:
