@@ -3,7 +3,8 @@
 Run: ``python -m benchmarks.bench_likeness [--real-dir PATH] [--dem-dir PATH] [--out PATH]``
 (70-90 s on one core). Needs the catalogs (``LUNANET_DATA_DIR``), the GLD100 DEM and the WAC
 mosaic of ``shared/data/real`` (default ``../shared/data/real``). Writes
-``benchmarks/results/likeness.json`` and prints a table.
+``benchmarks/results/likeness.json`` and prints a table. ``--fit-slope-albedo`` runs the
+slope-response fit instead (below; about 3 minutes).
 
 Places
     18 places on a 20 x 25 deg grid: lat -20, 0, 20 and lon -35, -10, 15, 40, 60 E in the WAC
@@ -46,7 +47,14 @@ Sun
     the elevation at which the real-terrain renders correlate best, pixel for pixel, with the
     mosaic (:func:`structure_correlation`, mean over the places); the headline compares both
     worlds there. As a fairness check each world is also taken at the elevation that suits it
-    best on each measure (the same search for both).
+    best on each measure (the same search for both). For comparison, the documented geometry:
+    the 100 m mosaic's equatorial tiles were imaged from LRO's polar orbit at beta angles
+    60-66 deg (0-90 E) and 53-61 deg (90-0 W), i.e. a sun 24-30 and 29-37 deg high at the
+    equator (``sin el = cos(lat) cos(beta)``; PDS ``LROLRC_2001/DATA/BDR/WAC_GLOBAL`` README and
+    its tile table in Int. Arch. Photogramm. Remote Sens. Spatial Inf. Sci. XXXIX-B4, 2012,
+    Table 1; "the Sun 15 to 35 deg above the horizon" in the product's metadata), and the
+    slope-response fit below gives 24 deg; the correlation estimate, 20 deg with the
+    steep-slope albedo (16 deg without), sits at the low end.
 Measures (:mod:`lunanet.render.likeness`; lower is closer to the WAC)
     Of standardised intensities: Wasserstein-1 distance (sd) and Jensen-Shannon distance of
     64-bin histograms; the RMS difference of the radially averaged log power spectra
@@ -56,6 +64,18 @@ Measures (:mod:`lunanet.render.likeness`; lower is closer to the WAC)
     shading), the structure correlation, the skewness of each image. The target is met when
     the real-terrain frames are closer to the WAC than the synthetic ones on both the
     Wasserstein and the spectrum distance, in the mean over the places.
+Slope response (``--fit-slope-albedo``; the renderer's steep-slope albedo gain)
+    On :data:`FIT_PLACES` (train region, lat -10 and +10; their crops share no ground with the
+    measured places' crops, :func:`check_fit_places`), the mean brightness over the frame's
+    median, binned by the GLD100 slope towards the sun (:func:`slope_towards_sun_deg`, over
+    +-474 m) of each crop pixel's ground point, for the WAC and for point-sampled real-terrain
+    renders at a grid of gains :data:`lunanet.render.frame.SLOPE_BRIGHTENING` and sun
+    elevations; the RMS difference of the curves (bins with >= 30 pixels, all but the most
+    sunward-away one, where shadows make the mean unstable) picks the gain. Without the gain
+    the WAC curve rises towards the sun like a 16 deg render's but falls away from it like a
+    30 deg render's (steep slopes are brighter on both sides); the gain 0.4 at 24 deg fits
+    both sides (``benchmarks/results/likeness_slope_fit.json``). The measured places are not
+    used for this choice.
 """
 
 from __future__ import annotations
@@ -79,6 +99,7 @@ from lunanet.camera import Camera, Pose  # noqa: E402
 from lunanet.errors import GeometryError  # noqa: E402
 from lunanet.files import atomic_write_text  # noqa: E402
 from lunanet.render import Sun, pose_over, render_frame  # noqa: E402
+from lunanet.render import frame as _fr  # noqa: E402
 from lunanet.render.imagery import TRAIN_EXCLUDED_LON_DEG, WAC_GSD_M, wac_file  # noqa: E402
 from lunanet.render.likeness import (  # noqa: E402
     histogram_distance,
@@ -101,9 +122,9 @@ WAC_PIXEL_DEG = 0.0625
 FINE = 4
 """Rendering is this many times finer than the WAC pixel (474 m/px: the DEM's own pixel)."""
 ELEVATIONS_DEG = (8.0, 12.0, 16.0, 20.0, 30.0)
-SUN_ELEVATION_DEG = 16.0
-"""The WAC sun elevation estimated by this benchmark (``wac_sun_elevation_deg`` in its JSON);
-the contact sheet uses it."""
+SUN_ELEVATION_DEG = 20.0
+"""The WAC sun elevation estimated by this benchmark (``wac_sun_elevation_deg`` in its JSON;
+16 deg before the renderer's steep-slope albedo); the contact sheet uses it."""
 SPLIT_F_CYC_PX = 0.25
 DARK_DN = 8
 """A pixel at or below this DN counts as black (shadow)."""
@@ -114,6 +135,18 @@ PLACES: tuple[tuple[str, float, float], ...] = tuple(
     [("train", la, lo) for la in (-20.0, 0.0, 20.0) for lo in (-35.0, -10.0, 15.0, 40.0, 60.0)]
     + [("val", la, -65.0) for la in (-20.0, 0.0, 20.0)]
 )
+
+
+#: (split, lat, lon) of the places the renderer's slope-albedo gain is chosen on, deg: the
+#: crops (8 deg a side) of these and of :data:`PLACES` share no ground.
+FIT_PLACES: tuple[tuple[str, float, float], ...] = tuple(
+    ("train", la, lo) for la in (-10.0, 10.0) for lo in (-22.5, 2.5, 27.5, 52.0)
+)
+SLOPE_BINS_DEG = (-30.0, -16.0, -12.0, -8.0, -4.0, -2.0, 0.0, 2.0, 4.0, 8.0, 12.0, 16.0, 30.0)
+"""Edges of the bins of slope towards the sun (deg, + facing the sun) of the slope response."""
+FIT_GAINS = (0.0, 0.2, 0.3, 0.4, 0.5)
+FIT_ELEVATIONS_DEG = (16.0, 20.0, 24.0, 28.0)
+DEFAULT_FIT_OUT = Path(__file__).with_name("results") / "likeness_slope_fit.json"
 
 
 def wac_sun(lat_deg: float, elevation_deg: float) -> Sun:
@@ -447,6 +480,9 @@ def run(real_dir=None, dem_dir=None, *, elevations=ELEVATIONS_DEG, places=PLACES
             "camera": "256 px camera rendered directly at 1.9 km/px, central crop",
         },
         "wac_resampling": "nearest neighbour at each pixel's ground point",
+        "renderer": {"slope_brightening": _fr.SLOPE_BRIGHTENING,
+                     "slope_ref_deg": _fr.SLOPE_REF_DEG, "slope_cap_deg": _fr.SLOPE_CAP_DEG,
+                     "slope_brightening_chosen_on": "FIT_PLACES (--fit-slope-albedo)"},
         "places": meta,
         "elevations_deg": list(elevations),
         "wac_sun_elevation_deg": el_star,
@@ -469,6 +505,128 @@ def run(real_dir=None, dem_dir=None, *, elevations=ELEVATIONS_DEG, places=PLACES
         "target_met_at_each_worlds_best_sun": bool(met_fair),
         "elapsed_s": time.perf_counter() - t0,
     }
+
+
+def check_fit_places(fit=FIT_PLACES, measured=PLACES) -> None:
+    """Refuse fit places whose central crop overlaps a measured place's (or the excluded bands).
+
+    Raises
+    ------
+    GeometryError
+        Two crops closer than a crop side (8 deg of latitude or longitude at the equator), or a
+        fit frame touching an excluded band (:func:`check_place`).
+    """
+    side = CROP_PX * WAC_GSD_M / 1737.4e3 * 180.0 / np.pi
+    for split, la, lo in fit:
+        check_place(split, la, lo)
+        for _, mla, mlo in measured:
+            if abs(la - mla) < side and abs(lo - mlo) * np.cos(np.radians(la)) < side:
+                raise GeometryError(
+                    f"fit place ({la}, {lo}) shares ground with the measured place ({mla}, {mlo})"
+                )
+
+
+def slope_towards_sun_deg(dem, lat_deg: np.ndarray, lon_deg: np.ndarray, azimuth_deg: float,
+                          baseline_m: float = 474.0) -> np.ndarray:
+    """DEM slope (deg) of each ground point towards the sun's azimuth: + faces the sun.
+
+    Central difference of the DEM heights ``baseline_m`` either side along the azimuth.
+    """
+    az = np.radians(azimuth_deg)
+    r = 1737.4e3
+    dlat = np.degrees(baseline_m * np.cos(az) / r)
+    dlon = np.degrees(baseline_m * np.sin(az) / (r * np.cos(np.radians(lat_deg))))
+    rise = (np.asarray(dem.heights_m(lat_deg + dlat, lon_deg + dlon), float)
+            - np.asarray(dem.heights_m(lat_deg - dlat, lon_deg - dlon), float))
+    return -np.degrees(np.arctan(rise / (2.0 * baseline_m)))
+
+
+def slope_response(frames: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """Mean of ``image / median(image)`` in each :data:`SLOPE_BINS_DEG` bin, pooled over frames.
+
+    ``frames`` are ``(image, slope_deg)`` pairs of the same shape. Returns the means (NaN for
+    an empty bin) and the pixel counts.
+    """
+    edges = np.asarray(SLOPE_BINS_DEG)
+    sums = np.zeros(len(edges) - 1)
+    counts = np.zeros(len(edges) - 1, dtype=np.int64)
+    for img, slope in frames:
+        rel = np.asarray(img, float) / float(np.median(img))
+        k = np.digitize(slope, edges) - 1
+        ok = (k >= 0) & (k < len(edges) - 1)
+        sums += np.bincount(k[ok], weights=rel[ok], minlength=len(sums))
+        counts += np.bincount(k[ok], minlength=len(sums))
+    with np.errstate(invalid="ignore"):
+        return sums / counts, counts
+
+
+def fit_slope_albedo(real_dir=None, dem_dir=None, *, gains=FIT_GAINS,
+                     elevations=FIT_ELEVATIONS_DEG, places=FIT_PLACES,
+                     progress: bool = True) -> dict:
+    """Slope response of the WAC and of real-terrain renders on the fit places (JSON-ready)."""
+    fr = _fr
+    check_fit_places(places)
+    world = make_world("real", seed=0, dem_dir=dem_dir)
+    pre = []
+    for split, lat, lon in places:
+        pose = pose_over(lat, lon, ALT_KM, 90.0)
+        m = mosaic_frame(wac_file(split, real_dir), pose, CAMERA)
+        slope = slope_towards_sun_deg(world.dem, central(m.lat_deg), central(m.lon_deg),
+                                      wac_sun(lat, 20.0).azimuth_deg)
+        wac = central(wac_camera_frame(split, pose, real_dir=real_dir))
+        pre.append((lat, pose, wac, slope))
+    wac_curve, counts = slope_response([(w, sl) for _, _, w, sl in pre])
+    use = counts >= 30
+    use[0] = False  # the most sunward-away bin: shadows make its mean unstable
+    rows = []
+    saved = fr.SLOPE_BRIGHTENING
+    try:
+        for g in gains:
+            fr.SLOPE_BRIGHTENING = float(g)
+            for el in elevations:
+                frames, w1 = [], []
+                for lat, pose, wac, slope in pre:
+                    img = downsample(render_frame(pose, fine_camera(), wac_sun(lat, el), 1.0, 0,
+                                                  world=world).image)
+                    frames.append((img, slope))
+                    w1.append(histogram_distance(img, wac).wasserstein)
+                curve, _ = slope_response(frames)
+                rms = float(np.sqrt(np.mean((curve[use] - wac_curve[use]) ** 2)))
+                rows.append({"gain": float(g), "sun_elevation_deg": float(el),
+                             "curve": curve.tolist(), "rms": rms,
+                             "wasserstein_sd_mean": float(np.mean(w1)),
+                             "skewness_mean": float(np.mean([skew(f.ravel()) for f, _ in frames]))})
+                if progress:
+                    print(f"  gain {g:.2f} el {el:4.1f}: rms {rms:.3f}", flush=True)
+    finally:
+        fr.SLOPE_BRIGHTENING = saved
+    best = min(rows, key=lambda r: r["rms"])
+    return {
+        "benchmark": "slope response of the WAC and of real-terrain renders (slope-albedo fit)",
+        "command": "python -m benchmarks.bench_likeness --fit-slope-albedo",
+        "places": [{"split": s_, "lat_deg": la, "lon_deg": lo} for s_, la, lo in places],
+        "slope_bins_deg": list(SLOPE_BINS_DEG), "bin_pixels": counts.tolist(),
+        "bins_compared": use.tolist(), "wac_curve": wac_curve.tolist(),
+        "wac_skewness_mean": float(np.mean([skew(w.ravel().astype(float)) for _, _, w, _ in pre])),
+        "rows": rows, "best": {"gain": best["gain"], "sun_elevation_deg": best["sun_elevation_deg"],
+                               "rms": best["rms"]},
+    }
+
+
+def format_fit(res: dict) -> str:
+    """Human table of a :func:`fit_slope_albedo` result."""
+    e = res["slope_bins_deg"]
+    lines = ["slope response: mean brightness / median per bin of slope towards the sun (deg)",
+             "bins " + " ".join(f"{a:+.0f}..{b:+.0f}" for a, b in zip(e[:-1], e[1:], strict=True)),
+             f"WAC            {' '.join(f'{v:.2f}' for v in res['wac_curve'])}  "
+             f"(skewness {res['wac_skewness_mean']:.2f})"]
+    for r in res["rows"]:
+        lines.append(f"gain {r['gain']:.2f} el {r['sun_elevation_deg']:4.1f} "
+                     f"{' '.join(f'{v:.2f}' for v in r['curve'])}  rms {r['rms']:.3f}  "
+                     f"W1 {r['wasserstein_sd_mean']:.3f}  skewness {r['skewness_mean']:.2f}")
+    b = res["best"]
+    lines.append(f"best: gain {b['gain']:g} at {b['sun_elevation_deg']:g} deg (rms {b['rms']:.3f})")
+    return "\n".join(lines)
 
 
 def format_table(res: dict) -> str:
@@ -533,8 +691,20 @@ def main(argv: list[str] | None = None) -> dict:
                     help="GLD100 folder (default: REAL_DIR/gld100_dem)")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--fit-slope-albedo", action="store_true",
+                    help="run the slope-response fit on FIT_PLACES instead (writes "
+                         "results/likeness_slope_fit.json unless --out is given)")
     a = ap.parse_args(argv)
     dem_dir = a.dem_dir or a.real_dir / "gld100_dem"
+    if a.fit_slope_albedo:
+        out = a.out if a.out != DEFAULT_OUT else DEFAULT_FIT_OUT
+        res = fit_slope_albedo(a.real_dir, dem_dir, progress=not a.quiet)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out, json.dumps(res, indent=1, allow_nan=False) + "\n")
+        if not a.quiet:
+            print(format_fit(res))
+            print(f"written {out}")
+        return res
     res = run(a.real_dir, dem_dir, progress=not a.quiet)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(a.out, json.dumps(res, indent=1, allow_nan=False) + "\n")

@@ -4,7 +4,8 @@ Pipeline (all on the camera's own pixel grid, grown by a margin on the sunward s
 just outside the frame still casts its shadows in)::
 
     pixel rays -> ray/sphere hits -> crater relief (exact rim-plane coordinates) + roughness
-    -> surface normals -> lunar-Lambert shading x albedo x cast shadows -> radiance
+    -> surface normals -> lunar-Lambert shading x albedo (brighter on steep slopes)
+    x cast shadows -> radiance
     -> sensor (brightness, blur, noise, saturation, 8 bits)
 
 Each crater's relief is evaluated in its own rim plane: a pixel's rim-plane coordinates are
@@ -46,9 +47,11 @@ __all__ = [
     "FrameTruth",
     "MASK_SOURCES",
     "Radiance",
+    "SLOPE_BRIGHTENING",
     "pose_over",
     "render_frame",
     "render_radiance",
+    "slope_albedo",
 ]
 
 ALBEDO_HIGHLAND = 0.24
@@ -61,6 +64,28 @@ RADIANCE_REF = 0.35
 """Radiance (fraction of full well at brightness 1) of a flat ALBEDO_REF surface at the centre."""
 AMBIENT = 0.012
 """Light in cast shadows (scattered from sunlit terrain), as a fraction of ``albedo``."""
+SLOPE_BRIGHTENING = 0.4
+"""Albedo gain of steep slopes per :data:`SLOPE_REF_DEG` of surface tilt (:func:`slope_albedo`).
+
+Steep slopes shed their mature, space-weathered regolith downslope and keep exposing fresher,
+brighter material (crater walls are optically immature: Lucey et al. 2000, JGR 105, 20377;
+Pieters and Noble 2016, JGR Planets 121, 1865), so on the real Moon brightness rises with slope
+on *both* sides of a crest, not only on sun-facing ones. Chosen from the WAC morphologic mosaic
+on places outside the likeness benchmark's (lat -10 and +10, lon -22.5, 2.5, 27.5, 52 E; train
+region): the mean WAC brightness (over its median) binned by the GLD100 slope towards the sun
+is reproduced by real-terrain renders (474 m/px, point-sampled to 1.9 km) with a gain of 0.4
+and a sun of 24 deg (RMS 0.05 over the bins; 0.16-0.22 without it at 16-28 deg, whose
+sun-facing side fits 16 deg and far side 30 deg; neither a pure Lambert nor a pure
+Lommel-Seeliger surface fits either, 0.17-0.27), also where the WAC and GLD100 are registered
+to 0.1-0.3 km (2.5 and 27.5 E alone: 0.05); the renders' pixel correlation with the WAC rises
+too (0.44 to 0.47 at 16 deg). ``python -m benchmarks.bench_likeness --fit-slope-albedo``.
+Applied alike to the synthetic and the real-terrain world. The slope is that of the rendered
+surface at the frame's own ground sample. 0 restores the renders before it bit for bit (the
+shipped detector weights were trained on those)."""
+SLOPE_REF_DEG = 20.0
+"""Slope (deg) at which the albedo gain is :data:`SLOPE_BRIGHTENING`."""
+SLOPE_CAP_DEG = 35.0
+"""Slopes steeper than this (about the angle of repose of lunar regolith) brighten no more."""
 MASK_SOURCES = ("all", "catalog")
 TRUTH_MIN_RADIUS_PX = 1.5
 
@@ -220,7 +245,7 @@ def _crater_window(e: np.ndarray, xs: np.ndarray, ys: np.ndarray, wx: int, hx: i
 
 
 def _shade(surf: np.ndarray, view: np.ndarray, albedo: np.ndarray, hit: np.ndarray,
-           s: np.ndarray, el: float, phi: float, g_unit: np.ndarray
+           s: np.ndarray, el: float, phi: float, g_unit: np.ndarray, up: np.ndarray | None = None
            ) -> tuple[np.ndarray, np.ndarray]:
     """Calibrated radiance and sunlit fraction of a grid of surface points (float32).
 
@@ -230,7 +255,8 @@ def _shade(surf: np.ndarray, view: np.ndarray, albedo: np.ndarray, hit: np.ndarr
     ``g_unit``), cast shadows along the sun's image direction ``phi`` (rad), ambient light in
     the shadows, scaled so that a flat :data:`ALBEDO_REF` surface under this sun reads
     :data:`RADIANCE_REF`; points off the Moon (``~hit``) are 0. Shared by the synthetic and
-    the real-terrain renderers.
+    the real-terrain renderers. With ``up`` (H, W, 3: unit local verticals) the albedo is
+    multiplied, in place, by :func:`slope_albedo` of each point's slope.
     """
     dx = np.empty_like(surf)
     dy = np.empty_like(surf)
@@ -244,6 +270,10 @@ def _shade(surf: np.ndarray, view: np.ndarray, albedo: np.ndarray, hit: np.ndarr
     nz = dy[..., 0] * dx[..., 1] - dy[..., 1] * dx[..., 0]
     del dx, dy
     inv = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz + np.float32(1e-30))
+    if up is not None and SLOPE_BRIGHTENING > 0:
+        cos_t = (nx * up[..., 0] + ny * up[..., 1] + nz * up[..., 2]) * inv
+        cos_t[~hit] = 1.0
+        albedo *= slope_albedo(cos_t)
     s32 = s.astype(np.float32)
     mu0 = (nx * s32[0] + ny * s32[1] + nz * s32[2]) * inv
     mu = (nx * view[..., 0] + ny * view[..., 1] + nz * view[..., 2]) * inv
@@ -261,6 +291,38 @@ def _shade(surf: np.ndarray, view: np.ndarray, albedo: np.ndarray, hit: np.ndarr
     rad *= np.float32(RADIANCE_REF / ref)
     rad[~hit] = 0.0
     return rad, lit
+
+
+def slope_albedo(cos_slope: np.ndarray, gain: float | None = None) -> np.ndarray:
+    """Albedo factor of regolith on a slope: ``1 + gain * min(slope, 35 deg) / 20 deg``.
+
+    Parameters
+    ----------
+    cos_slope : numpy.ndarray
+        Cosine of the angle between the surface normal and the local vertical.
+    gain : float, optional
+        Gain per 20 deg of slope (default :data:`SLOPE_BRIGHTENING`), >= 0.
+
+    Returns
+    -------
+    numpy.ndarray of float32
+        1 on level ground, rising linearly with the slope angle to ``1 + 1.75 gain`` at 35 deg
+        and beyond (see :data:`SLOPE_BRIGHTENING`).
+
+    Raises
+    ------
+    ConfigError
+        ``gain`` is negative or not finite.
+    """
+    g = SLOPE_BRIGHTENING if gain is None else gain
+    if not (np.isfinite(g) and g >= 0):
+        raise ConfigError(f"slope albedo gain must be a finite number >= 0; got {g}")
+    c = np.clip(np.asarray(cos_slope, dtype=np.float32), -1.0, 1.0)
+    t = np.arccos(c) * np.float32(1.0 / np.radians(SLOPE_REF_DEG))
+    np.minimum(t, np.float32(SLOPE_CAP_DEG / SLOPE_REF_DEG), out=t)
+    t *= np.float32(g)
+    t += np.float32(1.0)
+    return t
 
 
 @lru_cache(maxsize=256)
@@ -770,7 +832,8 @@ def render_radiance(
     albedo *= 1.0 + np.minimum(imm, 1.0)
 
     # Shading of the draped surface (float32 is ample for points relative to the image centre).
-    rad, lit = _shade(rel + unit * h[..., None], view, albedo, hit, s, el, phi, g_unit)
+    rad, lit = _shade(rel + unit * h[..., None], view, albedo, hit, s, el, phi, g_unit,
+                      unit)
 
     # Crop to the camera grid; stray light.
     sl = (slice(my0, my0 + camera.height), slice(mx0, mx0 + camera.width))

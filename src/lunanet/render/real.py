@@ -65,7 +65,13 @@ bright ejecta halo and rays (albedo only).
 low-frequency mottling) is kept. The only real imagery at hand, the WAC morphologic mosaic, is
 a high-incidence shaded-relief product at 1.9 km whose brightness is dominated by topographic
 shading, not albedo; dividing the shading out through a 474 m DEM would leave mostly DEM
-artefacts. Modelled albedo also keeps WAC test regions out of the renderer.
+artefacts. Modelled albedo also keeps WAC test regions out of the renderer. As in the synthetic
+renderer, steep slopes of the rendered surface (DEM plus sub-DEM detail) are brighter
+(:func:`lunanet.render.frame.slope_albedo`: immature regolith on slopes): without it the
+WAC's brightness, binned by the GLD100 slope towards the sun, rises on sun-facing slopes as a
+16 deg sun's would but falls on the far slopes only as a 30 deg sun's would, which no single
+sun of a Lambert-like surface does, and the frames lacked the WAC's bright tail (skewness 0.45
+against 2.2 over the likeness benchmark's places; ``benchmarks/bench_likeness.py``).
 
 Truth
 -----
@@ -845,7 +851,8 @@ def render_real_radiance(
     surf = geo.rel + unit32 * (h_tot - np.float32(geo.h_ref))[..., None]
     view = (origin - geo.g_unit * rho).astype(np.float32) - surf
     view *= (1.0 / np.sqrt(np.einsum("...i,...i->...", view, view)))[..., None]
-    rad, lit = _fr._shade(surf, view, albedo, hit, geo.sun_s, geo.el, geo.phi, geo.g_unit)
+    rad, lit = _fr._shade(surf, view, albedo, hit, geo.sun_s, geo.el, geo.phi, geo.g_unit,
+                          unit32)
 
     # Parallax: each camera pixel takes the draped value of the ground point its ray hits.
     mx, my, _, t_hit, _ = _intersect(geo, pose, camera, h_tot)
