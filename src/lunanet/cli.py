@@ -168,6 +168,9 @@ def detect_cmd(
                                         "image to this PNG."),
     weights: Path | None = typer.Option(None, "--weights", help="LunaNet weights file "
                                         "(default: the shipped ones; verified on load)."),
+    scales: str | None = typer.Option(None, "--scales", help="LunaNet image-pyramid levels: "
+                                      "1 (single scale, default) or 1,0.5,0.25 (better on "
+                                      "real imagery with large craters)."),
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
@@ -178,7 +181,8 @@ def detect_cmd(
     inputs = (image, weights)
     preflight({"--json": json_path, "--overlay": overlay}, inputs=inputs,
               suffixes={"--overlay": IMAGE_SUFFIXES})
-    payload = detect_file(image, detector, overlay=overlay, weights=weights)
+    payload = detect_file(image, detector, overlay=overlay, weights=weights,
+                          scales=_scales_opt(scales))
     write_json(json_path, payload, inputs=inputs)
     print_table(
         [
@@ -320,6 +324,15 @@ def train_cmd(
     )
 
 
+def _scales_opt(text: str | None) -> tuple[float, ...] | None:
+    """The ``--scales`` option parsed (:func:`lunanet.detect.lunanet.parse_scales`)."""
+    if text is None:
+        return None
+    from lunanet.detect.lunanet import parse_scales
+
+    return parse_scales(text)
+
+
 @app.command("evaluate-detector")
 def evaluate_detector_cmd(
     detector: str = typer.Option(..., "--detector", help="Detector name (lunanet, trinary)."),
@@ -349,6 +362,9 @@ def evaluate_detector_cmd(
     trinary_params: str | None = typer.Option(None, "--trinary-params", help="Trinary "
                                               "parameter set: synthetic (default on simulated "
                                               "frames) or wac (default with --images)."),
+    scales: str | None = typer.Option(None, "--scales", help="LunaNet image-pyramid levels: "
+                                      "1 (single scale; default on simulated frames) or "
+                                      "1,0.5,0.25 (default with --images)."),
     data_dir: Path | None = DataDirOpt,
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
@@ -371,7 +387,7 @@ def evaluate_detector_cmd(
         result = evaluate_on_images(detector, images, brightness=brightness, real_dir=real_dir,
                                     catalog=catalog, stride_px=stride, overlay=overlay,
                                     weights=weights, trinary_params=trinary_params,
-                                    progress=not quiet)
+                                    progress=not quiet, scales=_scales_opt(scales))
         payload = result.to_dict()
         write_json(json_path, payload, inputs=inputs)
         rows = [(k, "-" if payload[k] is None else payload[k])
@@ -384,11 +400,11 @@ def evaluate_detector_cmd(
     from lunanet.detect.evaluate import evaluate
 
     det: Any = detector
-    if weights is not None or trinary_params is not None:
+    if weights is not None or trinary_params is not None or scales is not None:
         from lunanet.detect.evaluate_real import build_detector
 
         det = build_detector(detector, weights=weights, trinary_params=trinary_params,
-                             real_images=False)
+                             real_images=False, scales=_scales_opt(scales))
     result = evaluate(det, frames, seed, brightness, region=region,
                       alt_km_range=(alt_km_min, alt_km_max), give_sun=not estimate_sun,
                       progress=not quiet, world=world)

@@ -24,6 +24,10 @@ Brightness: the real 8-bit pixels are multiplied by ``brightness``, rounded and 
 before noise and quantisation; a real image can only be rescaled after, so darkening also
 coarsens the grey levels and brightening saturates the bright slopes.)
 
+LunaNet built by name here runs with image-pyramid inference
+(:data:`lunanet.detect.lunanet.PYRAMID_SCALES`, chosen on ``wac-val`` and training-region
+simulated frames; ``scales=(1.0,)`` for single scale, the navigation loop's default).
+
 The real images carry no sun direction per tile (the WAC morphologic mosaic mixes acquisitions,
 the NAC set records none), so detectors that accept one (the trinary baseline) estimate it
 from the image (``sun_given`` is False).
@@ -100,7 +104,8 @@ def apply_brightness(image: np.ndarray, brightness: float) -> np.ndarray:
 
 
 def build_detector(name: str, *, weights: str | os.PathLike | None = None,
-                   trinary_params: str | None = None, real_images: bool = True) -> Any:
+                   trinary_params: str | None = None, real_images: bool = True,
+                   scales: Sequence[float] | None = None) -> Any:
     """A detector by name, with its weights or parameter set.
 
     Parameters
@@ -114,15 +119,28 @@ def build_detector(name: str, *, weights: str | os.PathLike | None = None,
         :data:`TRINARY_REAL_PARAMS` for real images, ``"synthetic"`` otherwise.
     real_images : bool
         Whether the detector is for real images (picks the trinary default).
+    scales : sequence of float, optional
+        LunaNet image-pyramid levels; only for ``"lunanet"``. Default for real images the
+        validated pyramid (:data:`lunanet.detect.lunanet.PYRAMID_SCALES`, chosen on
+        ``wac-val`` and training-region simulated frames), otherwise the detector's own
+        default (single scale, as in the navigation loop).
     """
     key = str(name).strip().lower()
     if weights is not None and key != "lunanet":
         raise ConfigError("--weights applies to the lunanet detector only")
     if trinary_params is not None and key != "trinary":
         raise ConfigError(f"trinary parameters were given for the {key} detector")
+    if scales is not None and key != "lunanet":
+        raise ConfigError("--scales applies to the lunanet detector only")
     kwargs: dict[str, Any] = {}
     if weights is not None:
         kwargs["weights"] = weights
+    if key == "lunanet" and scales is None and real_images:
+        from lunanet.detect.lunanet import PYRAMID_SCALES
+
+        scales = PYRAMID_SCALES
+    if scales is not None:
+        kwargs["scales"] = tuple(scales)
     if key == "trinary":
         kwargs["params"] = trinary_params or (TRINARY_REAL_PARAMS if real_images else "synthetic")
     return get_detector(key, **kwargs)  # the registry's error for unknown names
@@ -355,6 +373,7 @@ def evaluate_on_images(
     trinary_params: str | None = None,
     frames: Sequence[Any] | None = None,
     progress: bool = False,
+    scales: Sequence[float] | None = None,
 ) -> RealEvaluation:
     """Score a detector on a real image set (see the module docstring for the sets and rules).
 
@@ -375,7 +394,7 @@ def evaluate_on_images(
         Spacing of tile centres, px (WAC and GeoTIFF sets; 128 is the fixed tiling).
     overlay : path, optional
         Write a PNG sheet of the best and worst tiles by F1 (:func:`draw_overlay_sheet`).
-    weights, trinary_params
+    weights, trinary_params, scales
         See :func:`build_detector` (only when ``detector`` is a name).
     frames : sequence of ImageFrame, optional
         Already loaded frames of ``images`` (re-used across brightness levels; ``images`` then
@@ -398,8 +417,12 @@ def evaluate_on_images(
     else:
         info = {"images": str(images)}
     if isinstance(detector, str):
-        det = build_detector(detector, weights=weights, trinary_params=trinary_params)
+        det = build_detector(detector, weights=weights, trinary_params=trinary_params,
+                             scales=scales)
     else:
+        if scales is not None:
+            raise ConfigError("scales are given to a detector built by name; this one is "
+                              "built already")
         det = detector
     settings = dict(info)
     settings["brightness"] = float(brightness)
@@ -408,6 +431,8 @@ def evaluate_on_images(
         settings["detector_params"] = params_name
     if getattr(det, "info", None) is not None and isinstance(det.info, dict):
         settings["weights"] = det.info.get("path")
+    if getattr(det, "scales", None) is not None:
+        settings["scales"] = [float(v) for v in det.scales]
     settings["sun_given"] = False
     result = evaluate_frames(det, frames, brightness=brightness, progress=progress,
                              settings=settings)

@@ -12,21 +12,29 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import torch
 
 from lunanet.camera import Ellipse
 from lunanet.detect.base import normalize_image
-from lunanet.detect.postprocess import PostprocessConfig, probability_to_ellipses
+from lunanet.detect.postprocess import (
+    PostprocessConfig,
+    merge_scales,
+    probability_to_ellipses,
+    rescale_ellipses,
+)
 from lunanet.detect.unet import UNet, UNetConfig, count_parameters, fuse_batchnorm
 from lunanet.errors import ConfigError, DataNotFoundError, ModelError
 from lunanet.files import sha256_file
 
-__all__ = ["DEFAULT_WEIGHTS", "WEIGHTS_FORMAT", "WEIGHTS_FORMATS", "LunaNetDetector",
-           "checksum_path", "cpu_has_bf16", "load_weights", "weights_content_sha256"]
+__all__ = ["DEFAULT_WEIGHTS", "MIN_LEVEL_PX", "PYRAMID_SCALES", "SINGLE_SCALE",
+           "WEIGHTS_FORMAT", "WEIGHTS_FORMATS", "LunaNetDetector", "checksum_path",
+           "cpu_has_bf16", "load_weights", "parse_scales", "weights_content_sha256"]
 
 #: The weights shipped in the package; their SHA-256 is in ``lunanet_unet.sha256.json`` (a
 #: ``.json`` name so that the package-data globs of pyproject.toml ship it with the weights).
@@ -38,6 +46,16 @@ WEIGHTS_FORMAT = "lunanet-unet/2"
 #: with its ``.sha256.json`` beside it (or ``expected_sha256=``).
 WEIGHTS_FORMATS = ("lunanet-unet/1", WEIGHTS_FORMAT)
 _FORMAT_V1 = WEIGHTS_FORMATS[0]
+
+#: Single-scale inference, the default of :class:`LunaNetDetector` (and so of the navigation
+#: loop): the network on the image as it is, what ``measured_noise.json`` was measured with.
+SINGLE_SCALE: tuple[float, ...] = (1.0,)
+#: The image pyramid (level size over the input's) chosen on the WAC validation region and
+#: training-region simulated frames only (model card, section "Multi-scale inference"); the
+#: default for real images (:func:`lunanet.detect.evaluate_real.build_detector`).
+PYRAMID_SCALES: tuple[float, ...] = (1.0, 0.5, 0.25)
+#: Smallest side of a pyramid level, px: levels that would be smaller are skipped.
+MIN_LEVEL_PX = 16
 
 
 def checksum_path(weights: str | os.PathLike) -> Path:
@@ -253,6 +271,21 @@ class LunaNetDetector:
         Overlap of neighbouring tiles, px.
     expected_sha256 : str, optional
         Required digest of ``weights``.
+    scales : sequence of float, optional
+        Image-pyramid levels (size of the resampled image over the input's, each in
+        (0, 4]; default :data:`SINGLE_SCALE`; :data:`PYRAMID_SCALES` is the validated
+        pyramid). The network and the post-processing run on
+        each level (area averaging to shrink, bilinear to enlarge), the ellipses are mapped
+        back to the input's pixels exactly (:func:`~lunanet.detect.postprocess.rescale_ellipses`)
+        and a crater found at several levels is kept once
+        (:func:`~lunanet.detect.postprocess.merge_scales`). The network was trained on
+        128 px crops, so rims much larger than about 12 px radius are seen whole only on the
+        shrunk levels. ``(1.0,)`` is plain single-scale inference, what the weights' noise
+        model (``measured_noise.json``) was measured with. Levels smaller than
+        :data:`MIN_LEVEL_PX` on a side are skipped.
+    scale_max_radius_px : float
+        Of a crater found at several levels, the finest level where its radius, in that
+        level's pixels, is at most this is kept (see ``merge_scales``).
     dtype : {"auto", "float32", "bfloat16"}
         Arithmetic of the network. ``"auto"`` is bfloat16 on CPUs that compute it natively
         (:func:`cpu_has_bf16`), else float32. On the project's machine (AMD EPYC with
@@ -283,6 +316,8 @@ class LunaNetDetector:
         overlap_px: int = 64,
         expected_sha256: str | None = None,
         dtype: str = "auto",
+        scales: Sequence[float] | None = None,
+        scale_max_radius_px: float = 12.0,
     ) -> None:
         self.model, self.info = load_weights(weights, expected_sha256=expected_sha256)
         # Hashed now, not when asked: the file may be overwritten while this detector lives.
@@ -301,6 +336,11 @@ class LunaNetDetector:
             raise ConfigError(f"tile_px must be a multiple of {m} and >= 64; got {tile_px}")
         if int(overlap_px) != overlap_px or not 0 <= overlap_px < tile_px // 2:
             raise ConfigError(f"overlap_px must be in [0, tile_px / 2); got {overlap_px}")
+        self.scales = _check_scales(SINGLE_SCALE if scales is None else scales)
+        if not (np.isfinite(scale_max_radius_px) and scale_max_radius_px > 0):
+            raise ConfigError(f"scale_max_radius_px must be a positive number of pixels; got "
+                              f"{scale_max_radius_px}")
+        self.scale_max_radius_px = float(scale_max_radius_px)
         self.threads = threads
         self.tile_px = int(tile_px)
         self.overlap_px = int(overlap_px)
@@ -328,8 +368,11 @@ class LunaNetDetector:
 
         Covers the SHA-256 of the weights file's bytes (network, stored threshold and
         post-processing), the effective post-processing settings (threshold included), the
-        tiling and the arithmetic (``dtype``: bfloat16 and float32 differ in the last bits).
-        Two detectors with the same fingerprint give the same detections.
+        tiling, the arithmetic (``dtype``: bfloat16 and float32 differ in the last bits) and,
+        for pyramid inference, the levels and their merge (``scales``,
+        ``scale_max_radius_px``; left out for single-scale inference, whose fingerprint is
+        the one it had before the pyramid existed). Two detectors with the same fingerprint
+        give the same detections.
         """
         if getattr(self, "_fingerprint", None) is None:
             payload = {
@@ -340,6 +383,9 @@ class LunaNetDetector:
                 "overlap_px": self.overlap_px,
                 "dtype": self.dtype,
             }
+            if self.scales != SINGLE_SCALE:
+                payload["scales"] = list(self.scales)
+                payload["scale_max_radius_px"] = self.scale_max_radius_px
             text = json.dumps(payload, sort_keys=True, default=str).encode()
             self._fingerprint = hashlib.sha256(text).hexdigest()
         return self._fingerprint
@@ -350,7 +396,8 @@ class LunaNetDetector:
 
     def __repr__(self) -> str:
         return (f"LunaNetDetector(weights={self.info['path']!r}, width="
-                f"{self.model.config.width}, threshold={self.threshold}, dtype={self.dtype!r})")
+                f"{self.model.config.width}, threshold={self.threshold}, dtype={self.dtype!r}, "
+                f"scales={self.scales})")
 
     def _run(self, img: np.ndarray) -> np.ndarray:
         from lunanet.detect.unet import pad_to_multiple
@@ -368,7 +415,10 @@ class LunaNetDetector:
         The image is first brought to the data's real range with isolated hot or dead pixels
         replaced (:func:`lunanet.detect.base.prepare_image`; clean frames are unchanged).
         """
-        img = normalize_image(image)
+        return self._probability(normalize_image(image))
+
+    def _probability(self, img: np.ndarray) -> np.ndarray:
+        """Rim probabilities of an already prepared float32 image (threads, tiling)."""
         prev = torch.get_num_threads()
         if self.threads is not None and prev != self.threads:
             torch.set_num_threads(self.threads)
@@ -414,4 +464,67 @@ class LunaNetDetector:
         finds rims under any sun. Raises :class:`~lunanet.errors.ImageError` for anything but
         a 2-D uint8, uint16 or float-in-[0, 1] image of at least 16x16 px.
         """
-        return probability_to_ellipses(self.probability(image), self.postprocess)
+        if self.scales == SINGLE_SCALE:
+            return probability_to_ellipses(self.probability(image), self.postprocess)
+        cfg = self.postprocess
+        return merge_scales(self.detect_levels(image), max_radius_px=self.scale_max_radius_px,
+                            center_px=cfg.merge_center_px, center_frac=cfg.merge_center_frac,
+                            radius_frac=cfg.merge_radius_frac)
+
+    def detect_levels(self, image: np.ndarray) -> list[tuple[float, np.ndarray]]:
+        """The detections of every pyramid level, before they are merged.
+
+        Returns
+        -------
+        list of (float, numpy.ndarray)
+            ``(scale, ellipses)`` per level run, in the order of :attr:`scales`; ellipses
+            ``(N, 5)`` ``(x, y, a, b, theta)`` in the **input's** pixels (px, rad). Levels
+            smaller than :data:`MIN_LEVEL_PX` on a side are left out.
+        """
+        img = normalize_image(image)
+        h, w = img.shape
+        out = []
+        for s in self.scales:
+            nw, nh = int(round(w * s)), int(round(h * s))
+            if min(nw, nh) < MIN_LEVEL_PX:
+                continue
+            if (nw, nh) == (w, h):
+                level, sx, sy = img, 1.0, 1.0
+            else:
+                interp = cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR
+                level = cv2.resize(img, (nw, nh), interpolation=interp)
+                sx, sy = nw / w, nh / h
+            found = probability_to_ellipses(self._probability(level), self.postprocess)
+            out.append((s, rescale_ellipses(found, sx, sy)))
+        return out
+
+
+def parse_scales(text: str) -> tuple[float, ...]:
+    """Pyramid levels from text such as ``"1,0.5,0.25"`` (the ``--scales`` option).
+
+    Returns the levels largest first; raises :class:`~lunanet.errors.ConfigError` for
+    anything but comma-separated numbers in (0, 4] without repeats.
+    """
+    parts = [p.strip() for p in str(text).split(",") if p.strip()]
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        raise ConfigError(f"scales must be comma-separated numbers such as 1,0.5,0.25; got "
+                          f"{text!r}") from None
+    return _check_scales(vals)
+
+
+def _check_scales(scales: Sequence[float]) -> tuple[float, ...]:
+    """Pyramid levels as a tuple, largest first; a ConfigError for anything else."""
+    try:
+        vals = [float(v) for v in scales]
+    except (TypeError, ValueError):
+        raise ConfigError(f"scales must be a sequence of numbers; got {scales!r}") from None
+    if not vals:
+        raise ConfigError("scales must hold at least one pyramid level (e.g. (1.0,))")
+    if not all(np.isfinite(v) and 0 < v <= 4 for v in vals):
+        raise ConfigError(f"scales must each be in (0, 4] (size of the level over the "
+                          f"image's); got {tuple(vals)}")
+    if len(set(vals)) != len(vals):
+        raise ConfigError(f"scales must not repeat a level; got {tuple(vals)}")
+    return tuple(sorted(vals, reverse=True))

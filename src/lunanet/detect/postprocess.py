@@ -71,7 +71,7 @@ from lunanet.camera import Ellipse
 from lunanet.errors import ConfigError, ImageError
 
 __all__ = ["PostprocessConfig", "fit_ellipse", "fit_ellipses_batched", "merge_duplicates",
-           "probability_to_ellipses"]
+           "merge_scales", "probability_to_ellipses", "rescale_ellipses"]
 
 _THINNING = ("skeleton", "erode", "none")
 
@@ -361,6 +361,116 @@ def merge_duplicates(
         a, b = max(a, b), min(a, b)
         out.append(Ellipse(float(x), float(y), float(a), float(b), float(arr[i, 4])))
     return out
+
+
+def rescale_ellipses(ellipses: np.ndarray | list[Ellipse], sx: float, sy: float) -> np.ndarray:
+    """Ellipses found in a resampled image, in the pixel coordinates of the original image.
+
+    The resampled image is the original resized by ``sx`` along x and ``sy`` along y with
+    the pixel-area convention of ``cv2.resize`` (pixel centres at integers, pixel ``u`` of the
+    resampled image covering ``[u / s, (u + 1) / s)`` of the original's pixel edges), so a
+    point ``u`` maps back to ``x = (u + 0.5) / sx - 0.5`` (the same along y). With
+    ``sx == sy`` the axes are divided by the factor and the orientation is kept; otherwise the
+    ellipse's conic is mapped exactly (:func:`lunanet.camera.ellipse_to_conic`).
+
+    Parameters
+    ----------
+    ellipses : array_like, shape (N, 5), or list of Ellipse
+        ``(x, y, a, b, theta)`` in the resampled image, px and rad.
+    sx, sy : float
+        Resampled size over original size along x and y (> 0).
+
+    Returns
+    -------
+    numpy.ndarray, shape (N, 5)
+        The same ellipses in the original image, px and rad (``a >= b``).
+    """
+    if not (np.isfinite(sx) and np.isfinite(sy) and sx > 0 and sy > 0):
+        raise ConfigError(f"scale factors must be finite and > 0; got sx={sx}, sy={sy}")
+    rows = [e.as_array() if isinstance(e, Ellipse) else np.asarray(e, dtype=float)
+            for e in ellipses] if isinstance(ellipses, list) else ellipses
+    arr = np.array(rows, dtype=float).reshape(-1, 5)
+    if len(arr) == 0:
+        return arr
+    out = arr.copy()
+    out[:, 0] = (arr[:, 0] + 0.5) / sx - 0.5
+    out[:, 1] = (arr[:, 1] + 0.5) / sy - 0.5
+    if sx == sy:
+        out[:, 2:4] = arr[:, 2:4] / sx
+        return out
+    from lunanet.camera import ellipse_to_conic, ellipses_from_conics
+
+    # x_orig = D u + c  <=>  u = H x_orig with H = [[sx, 0, 0.5 sx - 0.5], [0, sy, ...], ...].
+    h = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
+    conics = np.stack([h.T @ ellipse_to_conic(row) @ h for row in arr])
+    return ellipses_from_conics(conics)
+
+
+def merge_scales(
+    per_scale: list[tuple[float, np.ndarray | list[Ellipse]]],
+    *,
+    max_radius_px: float = 12.0,
+    center_px: float = 2.0,
+    center_frac: float = 0.25,
+    radius_frac: float = 0.25,
+) -> list[Ellipse]:
+    """One list of craters from the detections of an image pyramid.
+
+    Every detection comes with the scale of the image it was found in and is already in the
+    full-resolution image's pixels (:func:`rescale_ellipses`). Detections of one crater at
+    several scales (the duplicate test of :func:`merge_duplicates`: centres within
+    ``max(center_px, center_frac * r)``, mean radii within ``radius_frac`` of the larger) are
+    kept once, as the member found where the network sees the crater best: first those whose
+    radius *in their own image* (``r * scale``) is at most ``max_radius_px`` (rims the network
+    saw whole in its 128 px training crops), the finest scale first; then the others, the
+    smallest radius in its own image first. The kept member is taken as it is (no averaging:
+    a coarse scale's centre would only blur a finer one).
+
+    Parameters
+    ----------
+    per_scale : list of (float, array_like (N, 5) or list of Ellipse)
+        ``(scale, ellipses)`` per pyramid level; ``scale`` is the level's size over the full
+        image's (e.g. 1.0, 0.5, 0.25); ellipses in full-resolution px.
+    max_radius_px : float
+        Largest radius, px of the level's own image, at which a level is preferred.
+    center_px, center_frac, radius_frac : float
+        The duplicate test (see :class:`PostprocessConfig`'s ``merge_*``).
+
+    Returns
+    -------
+    list of Ellipse
+        Full-resolution px; in order of the levels given, each level's order kept.
+    """
+    if not max_radius_px > 0:
+        raise ConfigError(f"max_radius_px must be > 0; got {max_radius_px}")
+    arrs, scales = [], []
+    for scale, ell in per_scale:
+        if not (np.isfinite(scale) and scale > 0):
+            raise ConfigError(f"pyramid scales must be finite and > 0; got {scale}")
+        a = np.array([e.as_array() if isinstance(e, Ellipse) else np.asarray(e, float)
+                      for e in ell], dtype=float).reshape(-1, 5)
+        arrs.append(a)
+        scales.append(np.full(len(a), float(scale)))
+    if not arrs or sum(len(a) for a in arrs) == 0:
+        return []
+    arr, sc = np.concatenate(arrs), np.concatenate(scales)
+    r = np.sqrt(arr[:, 2] * arr[:, 3])
+    r_own = r * sc
+    # Rank: 0 for levels that see the rim whole (finest first), then by how far above.
+    excess = np.where(r_own <= max_radius_px, 0.0, np.log(r_own / max_radius_px))
+    order = np.lexsort((np.arange(len(arr)), -sc, excess))
+    used = np.zeros(len(arr), dtype=bool)
+    keep = np.zeros(len(arr), dtype=bool)
+    for i in order:
+        if used[i]:
+            continue
+        rmax = np.maximum(r, r[i])
+        dist = np.hypot(arr[:, 0] - arr[i, 0], arr[:, 1] - arr[i, 1])
+        dup = (~used) & (dist <= np.maximum(center_px, center_frac * rmax))
+        dup &= np.abs(r - r[i]) <= radius_frac * rmax
+        used |= dup
+        used[i] = keep[i] = True
+    return [Ellipse.from_array(row) for row in arr[keep]]
 
 
 def _floors(binary: np.ndarray,

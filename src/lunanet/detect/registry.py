@@ -56,9 +56,10 @@ def get_detector(name: str, **kwargs: Any) -> Any:
         Case and surrounding spaces are ignored.
     **kwargs
         Options of the detector's class: ``"lunanet"``: :class:`LunaNetDetector` (e.g.
-        ``weights=``, ``threshold=``, ``threads=``); ``"trinary"``: ``TrinaryEdgeDetector``
-        (e.g. ``params="wac"``); ``"truth"``: ``TruthDetector`` (``noise_px=``,
-        ``false_fraction=``, ``drop_fraction=``, ``seed=``, ...).
+        ``weights=``, ``threshold=``, ``threads=``, ``scales=`` for image-pyramid inference);
+        ``"trinary"``: ``TrinaryEdgeDetector`` (e.g. ``params="wac"``); ``"truth"``:
+        ``TruthDetector`` (``noise_px=``, ``false_fraction=``, ``drop_fraction=``, ``seed=``,
+        ...).
 
     Raises
     ------
