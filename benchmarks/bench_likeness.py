@@ -69,7 +69,7 @@ Slope response (``--fit-slope-albedo``; the renderer's steep-slope albedo gain)
     measured places' crops, :func:`check_fit_places`), the mean brightness over the frame's
     median, binned by the GLD100 slope towards the sun (:func:`slope_towards_sun_deg`, over
     +-474 m) of each crop pixel's ground point, for the WAC and for point-sampled real-terrain
-    renders at a grid of gains :data:`lunanet.render.frame.SLOPE_BRIGHTENING` and sun
+    renders at a grid of gains :data:`lunanet.render.surface.SLOPE_BRIGHTENING` and sun
     elevations; the RMS difference of the curves (bins with >= 30 pixels, all but the most
     sunward-away one, where shadows make the mean unstable) picks the gain. Without the gain
     the WAC curve rises towards the sun like a 16 deg render's but falls away from it like a
@@ -99,7 +99,7 @@ from lunanet.camera import Camera, Pose  # noqa: E402
 from lunanet.errors import GeometryError  # noqa: E402
 from lunanet.files import atomic_write_text  # noqa: E402
 from lunanet.render import Sun, pose_over, render_frame  # noqa: E402
-from lunanet.render import frame as _fr  # noqa: E402
+from lunanet.render import surface as _fr  # noqa: E402
 from lunanet.render.imagery import TRAIN_EXCLUDED_LON_DEG, WAC_GSD_M, wac_file  # noqa: E402
 from lunanet.render.likeness import (  # noqa: E402
     histogram_distance,

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-import lunanet.render.frame as fr
+import lunanet.render.surface as fr
 from lunanet.camera import Camera
 from lunanet.errors import ConfigError
 from lunanet.render import Sun, pose_over, render_radiance
-from lunanet.render.frame import SLOPE_BRIGHTENING, slope_albedo
+from lunanet.render.surface import SLOPE_BRIGHTENING, slope_albedo
 from lunanet.world import World
 
 
@@ -46,12 +46,12 @@ def test_shade_brightens_both_flanks_alike(slope_deg):
     hit = np.ones((n, n), bool)
     base = np.full((n, n), 0.2, np.float32)
     a_on = base.copy()
-    fr._shade(surf, view, a_on, hit, s, el, 0.0, up[0, 0].astype(float), up)
+    fr.shade(surf, view, a_on, hit, s, el, 0.0, up[0, 0].astype(float), up)
     expect = 0.2 * (1.0 + SLOPE_BRIGHTENING * abs(slope_deg) / 20.0)
     np.testing.assert_allclose(a_on[2:-2, 2:-2], expect, rtol=1e-4)
     # Without the local verticals the albedo is left as it is.
     a_off = base.copy()
-    fr._shade(surf, view, a_off, hit, s, el, 0.0, up[0, 0].astype(float))
+    fr.shade(surf, view, a_off, hit, s, el, 0.0, up[0, 0].astype(float))
     np.testing.assert_array_equal(a_off, base)
 
 

@@ -67,7 +67,7 @@ a high-incidence shaded-relief product at 1.9 km whose brightness is dominated b
 shading, not albedo; dividing the shading out through a 474 m DEM would leave mostly DEM
 artefacts. Modelled albedo also keeps WAC test regions out of the renderer. As in the synthetic
 renderer, steep slopes of the rendered surface (DEM plus sub-DEM detail) are brighter
-(:func:`lunanet.render.frame.slope_albedo`: immature regolith on slopes): without it the
+(:func:`lunanet.render.surface.slope_albedo`: immature regolith on slopes): without it the
 WAC's brightness, binned by the GLD100 slope towards the sun, rises on sun-facing slopes as a
 16 deg sun's would but falls on the far slopes only as a 30 deg sun's would, which no single
 sun of a Lambert-like surface does, and the frames lacked the WAC's bright tail (skewness 0.45
@@ -127,7 +127,7 @@ import numpy as np
 from lunanet import moon
 from lunanet.camera import Camera, Pose, project_craters, project_points
 from lunanet.errors import ConfigError, GeometryError
-from lunanet.render import frame as _fr
+from lunanet.render import surface as _sf
 from lunanet.render.mask import draw_rings
 from lunanet.render.photometry import Sun, sun_vector
 from lunanet.render.terrain import REACH, TriplanarSampler, crater_morphometry, noise_texture
@@ -355,7 +355,7 @@ class _Geometry:
 def _cam_rays32(camera: Camera, mx0: int, mx1: int, my0: int, my1: int):
     """float32 camera-frame rays of the grown grid, and the x, y, z components of the camera
     pixels' rays (contiguous), for :func:`_intersect`."""
-    rays, _, _ = _fr._grid_rays(camera, mx0, mx1, my0, my1)
+    rays, _, _ = _sf.grid_rays(camera, mx0, mx1, my0, my1)
     r32 = rays.astype(np.float32)
     crop = r32[my0:my0 + camera.height, mx0:mx0 + camera.width]
     parts = tuple(np.ascontiguousarray(crop[..., k]) for k in range(3))
@@ -540,7 +540,7 @@ def _geometry(pose: Pose, camera: Camera, sun: Sun | None, dem, pyr: _Pyramid) -
     my1 = base + int(np.ceil(shadow_px * max(0.0, sph)))
 
     # The draped grid: rays on the sphere R + h_ref, DEM heights at those ground points.
-    rays_cam, xs, ys = _fr._grid_rays(camera, mx0, mx1, my0, my1)
+    rays_cam, xs, ys = _sf.grid_rays(camera, mx0, mx1, my0, my1)
     rays32 = _cam_rays32(camera, mx0, mx1, my0, my1)[0] @ pose.R.astype(np.float32)
     g_ref = g_unit * rho
     rel, hit = _ray_sphere32(origin, rays32, rho, g_ref)
@@ -681,17 +681,17 @@ def _add_halos(imm, craters: TrueCraters, camera, pose, xs, ys) -> None:
     if len(craters) == 0:
         return
     boost = 0.8 * np.clip((craters.freshness - 0.6) / 0.4, 0.0, 1.0) ** 2
-    hinv, ok = _fr._crater_homographies(craters, camera, pose)
+    hinv, ok = _sf.crater_homographies(craters, camera, pose)
     ell = project_craters(camera, pose, craters.center_m, craters.radius_m * REACH)
     hx, wx = imm.shape
     for k in range(len(craters)):
         if not ok[k] or boost[k] <= 0:
             continue
-        box = _fr._crater_window(ell[k], xs, ys, wx, hx)
+        box = _sf.crater_window(ell[k], xs, ys, wx, hx)
         if box is None:
             continue
         x0, y0, x1, y1 = box
-        u, v, _ = _fr._plane_coords(
+        u, v, _ = _sf.plane_coords(
             hinv[k], xs[x0], ys[y0], np.arange(x1 - x0, dtype=np.float32)[None, :],
             np.arange(y1 - y0, dtype=np.float32)[:, None], craters.radius_m[k],
         )
@@ -703,7 +703,7 @@ def _add_halos(imm, craters: TrueCraters, camera, pose, xs, ys) -> None:
 
 
 def _subdem_roughness(tri, mare, gsd, shape):
-    return _fr._roughness(tri, mare, gsd, shape, octaves_m=_SUBDEM_OCTAVES_M)
+    return _sf.roughness_relief(tri, mare, gsd, shape, octaves_m=_SUBDEM_OCTAVES_M)
 
 
 def _rim_heights(dem, craters: TrueCraters, fallback: float) -> np.ndarray:
@@ -746,10 +746,10 @@ def render_real_radiance(
     mask_width_px: int = 1,
     mask_min_radius_px: float = 2.0,
     mask_source: str = "all",
-    truth_min_radius_px: float = _fr.TRUTH_MIN_RADIUS_PX,
+    truth_min_radius_px: float = _sf.TRUTH_MIN_RADIUS_PX,
     stray_light: float = 0.01,
     roughness: float = 1.0,
-) -> _fr.Radiance:
+) -> _sf.Radiance:
     """Render the radiance of a real-terrain frame, with its truth and ring mask.
 
     Same options and result as :func:`lunanet.render.render_radiance` (which calls this for a
@@ -785,8 +785,8 @@ def render_real_radiance(
     ConfigError
         Bad options, or ``world`` is not a real world.
     """
-    _fr._validate(pose, camera, sun, mask_width_px, mask_min_radius_px, mask_source)
-    _fr._check_options(stray_light, roughness, truth_min_radius_px, seed)
+    _sf.validate_view(pose, camera, sun, mask_width_px, mask_min_radius_px, mask_source)
+    _sf.check_render_options(stray_light, roughness, truth_min_radius_px, seed)
     if getattr(world, "kind", None) != "real":
         raise ConfigError(
             f"render_real_radiance needs a real-terrain world (lunanet.world.RealWorld); got "
@@ -813,7 +813,7 @@ def render_real_radiance(
         cos_off = geo.unit[hit] @ nadir_u if np.any(hit) else np.ones(1)
     half = float(np.arccos(np.clip(float(cos_off.min()), -1.0, 1.0))) + 1e-6
     craters = world.craters_in_cone(
-        nadir_u, half, min_radius_m=_fr._MIN_RENDER_RADIUS_PX * geo.gsd, reach=REACH
+        nadir_u, half, min_radius_m=_sf.MIN_RENDER_RADIUS_PX * geo.gsd, reach=REACH
     )
     facing = np.einsum("ij,ij->i", origin - craters.center_m, craters.center_m) > 0
     craters = craters.subset(facing)
@@ -827,23 +827,23 @@ def render_real_radiance(
     imm = np.zeros(shape, dtype=np.float32)
     tex = noise_texture(world.seed)
     if len(bg):
-        _fr._compose_craters(
+        _sf.compose_craters(
             h_sub, imm, _lifted(bg, geo.h_ref), camera, pose, geo.xs, geo.ys, tex
         )
     young = cat.subset(np.isin(cat.catalog_id, world.copernican_ids))
     if len(young):
         lifted = _lifted(young, geo.h_ref)
-        _fr._add_rays(imm, lifted, camera, pose, geo.xs, geo.ys, tex)
+        _sf.add_rays(imm, lifted, camera, pose, geo.xs, geo.ys, tex)
         _add_halos(imm, lifted, camera, pose, geo.xs, geo.ys)
     rel_r = geo.rel * np.float32(r_m / rho)
     g_r = geo.g_unit * r_m
     tri = TriplanarSampler(g_r, rel_r, unit32, world.seed)
     stride_m = 8 if shape[0] > 64 else 1
     mare_small = mare_fraction(geo.unit[::stride_m, ::stride_m].astype(float), seed=world.seed)
-    mare = np.clip(_fr._upsample(mare_small, stride_m, shape), 0.0, 1.0)
+    mare = np.clip(_sf.upsample(mare_small, stride_m, shape), 0.0, 1.0)
     if roughness > 0:
         h_sub += np.float32(roughness) * _subdem_roughness(tri, mare, geo.gsd, shape)
-    albedo = _fr._albedo(tri, mare, geo.gsd, shape)
+    albedo = _sf.albedo_map(tri, mare, geo.gsd, shape)
     albedo *= 1.0 + np.minimum(imm, 1.0)
     h_tot = geo.h_dem + h_sub
 
@@ -851,7 +851,7 @@ def render_real_radiance(
     surf = geo.rel + unit32 * (h_tot - np.float32(geo.h_ref))[..., None]
     view = (origin - geo.g_unit * rho).astype(np.float32) - surf
     view *= (1.0 / np.sqrt(np.einsum("...i,...i->...", view, view)))[..., None]
-    rad, lit = _fr._shade(surf, view, albedo, hit, geo.sun_s, geo.el, geo.phi, geo.g_unit,
+    rad, lit = _sf.shade(surf, view, albedo, hit, geo.sun_s, geo.el, geo.phi, geo.g_unit,
                           unit32)
 
     # Parallax: each camera pixel takes the draped value of the ground point its ray hits.
@@ -873,7 +873,7 @@ def render_real_radiance(
         u = (np.cos(gdir) * (geo.xs[mx0:mx0 + w] - camera.cx)[None, :]
              + np.sin(gdir) * (geo.ys[my0:my0 + h] - camera.cy)[:, None])
         u = u / max(w, h) + 0.5
-        radiance += np.float32(stray_light * _fr.RADIANCE_REF) * np.clip(u, 0, 1).astype(
+        radiance += np.float32(stray_light * _sf.RADIANCE_REF) * np.clip(u, 0, 1).astype(
             np.float32
         )
 
@@ -898,12 +898,12 @@ def render_real_radiance(
         ring = np.isfinite(mean_r) & (mean_r >= mask_min_radius_px)
     if mask_source == "catalog":
         ring &= allc.catalog_id >= 0
-    truth = _fr.FrameTruth(
+    truth = _sf.FrameTruth(
         ell[sel], allc.catalog_id[sel].copy(), allc.center_m[sel].copy(),
         allc.radius_m[sel].copy(),
     )
     mask = draw_rings((h, w), ell[ring], width_px=int(mask_width_px))
-    return _fr.Radiance(
+    return _sf.Radiance(
         radiance=radiance,
         mask=mask,
         truth=truth,
