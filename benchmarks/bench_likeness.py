@@ -107,7 +107,7 @@ from lunanet.render.likeness import (  # noqa: E402
     spectrum_distance_db,
 )
 from lunanet.render.mosaic import mosaic_frame, sample_latlon  # noqa: E402
-from lunanet.world import make_world  # noqa: E402
+from lunanet.world import World, make_world  # noqa: E402
 
 _ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_REAL_DIR = _ROOT.parent / "shared" / "data" / "real"
@@ -418,13 +418,19 @@ def _compare(rows: dict[str, list[dict]]) -> dict:
 
 
 def run(real_dir=None, dem_dir=None, *, elevations=ELEVATIONS_DEG, places=PLACES,
-        progress: bool = True) -> dict:
-    """Measure every place at every elevation; the JSON document of the benchmark."""
+        progress: bool = True, same_photometry: bool = False) -> dict:
+    """Measure every place at every elevation; the JSON document of the benchmark.
+
+    Both worlds as shipped (the synthetic world without the steep-slope albedo, the
+    real-terrain world with it); ``same_photometry``: the synthetic world rendered with the
+    real-terrain world's slope albedo too, so that only the terrain differs."""
     for split, lat, lon in places:
         check_place(split, lat, lon)
     t0 = time.perf_counter()
-    worlds = {"real": make_world("real", seed=0, dem_dir=dem_dir),
-              "synthetic": make_world("synthetic", seed=0)}
+    synthetic = make_world("synthetic", seed=0)
+    if same_photometry:
+        synthetic = World(synthetic.catalog, seed=0, slope_brightening=None)
+    worlds = {"real": make_world("real", seed=0, dem_dir=dem_dir), "synthetic": synthetic}
     modes = ("point", "area")
     per = {m: {el: {w: [] for w in WORLDS} for el in elevations} for m in modes}
     spectra: dict[float, dict[str, list]] = {el: {"wac": [], **{w: [] for w in WORLDS}}
@@ -469,7 +475,8 @@ def run(real_dir=None, dem_dir=None, *, elevations=ELEVATIONS_DEG, places=PLACES
 
     return {
         "benchmark": "likeness of simulated frames to the LROC WAC morphologic mosaic",
-        "command": "python -m benchmarks.bench_likeness",
+        "command": "python -m benchmarks.bench_likeness"
+                   + (" --same-photometry" if same_photometry else ""),
         "camera": {"width_px": CAMERA.width, "fov_deg": CAMERA.fov_deg, "alt_km": ALT_KM,
                    "centre_gsd_m": CAMERA.ground_sample_m(ALT_KM * 1e3), "heading_deg": 90.0,
                    "crop_px": CROP_PX, "fine_factor": FINE, "brightness": 1.0,
@@ -481,6 +488,9 @@ def run(real_dir=None, dem_dir=None, *, elevations=ELEVATIONS_DEG, places=PLACES
         },
         "wac_resampling": "nearest neighbour at each pixel's ground point",
         "renderer": {"slope_brightening": _fr.SLOPE_BRIGHTENING,
+                     "world_slope_brightening": {
+                         w: (_fr.SLOPE_BRIGHTENING if worlds[w].slope_brightening is None
+                             else worlds[w].slope_brightening) for w in WORLDS},
                      "slope_ref_deg": _fr.SLOPE_REF_DEG, "slope_cap_deg": _fr.SLOPE_CAP_DEG,
                      "slope_brightening_chosen_on": "FIT_PLACES (--fit-slope-albedo)"},
         "places": meta,
@@ -691,6 +701,9 @@ def main(argv: list[str] | None = None) -> dict:
                     help="GLD100 folder (default: REAL_DIR/gld100_dem)")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--same-photometry", action="store_true",
+                    help="render the synthetic world with the real-terrain world's slope "
+                         "albedo too (only the terrain differs)")
     ap.add_argument("--fit-slope-albedo", action="store_true",
                     help="run the slope-response fit on FIT_PLACES instead (writes "
                          "results/likeness_slope_fit.json unless --out is given)")
@@ -705,7 +718,7 @@ def main(argv: list[str] | None = None) -> dict:
             print(format_fit(res))
             print(f"written {out}")
         return res
-    res = run(a.real_dir, dem_dir, progress=not a.quiet)
+    res = run(a.real_dir, dem_dir, progress=not a.quiet, same_photometry=a.same_photometry)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(a.out, json.dumps(res, indent=1, allow_nan=False) + "\n")
     if not a.quiet:

@@ -285,6 +285,12 @@ class World:
         beyond the generator's own 20 km). :class:`RealWorld` uses it to add only craters
         smaller than the elevation model resolves. The random draws do not depend on it, so a
         limit only removes craters, it never moves the others.
+    slope_brightening : float or None
+        Albedo gain of steep slopes per 20 deg of tilt (immature regolith; see
+        :data:`lunanet.render.surface.SLOPE_BRIGHTENING`), >= 0; ``None``: the renderer's
+        fitted value. The synthetic world defaults to 0, the photometry its shipped detector
+        weights, trinary parameters, noise models and paper experiment were made with;
+        :class:`RealWorld` defaults to ``None`` (the real Moon's slopes are brighter).
 
     Notes
     -----
@@ -314,7 +320,17 @@ class World:
         copernican: bool = True,
         superposition: bool = True,
         background_max_diameter_m: float = np.inf,
+        slope_brightening: float | None = 0.0,
     ) -> None:
+        if slope_brightening is not None and not (
+            isinstance(slope_brightening, (int, float, np.floating, np.integer))
+            and not isinstance(slope_brightening, bool)
+            and np.isfinite(slope_brightening) and slope_brightening >= 0
+        ):
+            raise ConfigError(
+                f"World slope_brightening must be a finite number >= 0, or None for the "
+                f"renderer's fitted value; got {slope_brightening!r}"
+            )
         if not (background_max_diameter_m > 0):  # inf allowed, NaN refused
             raise ConfigError(
                 f"World background_max_diameter_m must be > 0 m (inf: no limit); "
@@ -347,6 +363,7 @@ class World:
         self.copernican = bool(copernican)
         self.superposition = bool(superposition)
         self.background_max_diameter_m = float(background_max_diameter_m)
+        self.slope_brightening = None if slope_brightening is None else float(slope_brightening)
         self._tiles: OrderedDict[tuple[int, int, int], TrueCraters] = OrderedDict()
         self._perturb_catalog()
 
@@ -640,6 +657,9 @@ class RealWorld(World):
     background_n5_per_km2, sfd_slope, mare_density_factor, superposition, copernican
         As for :class:`World` (the size-frequency law of the sub-DEM craters, their thinning on
         maria and on young hosts, and which catalog craters get rays).
+    slope_brightening : float or None
+        As for :class:`World`; default ``None``, the renderer's value fitted to the WAC
+        (:data:`lunanet.render.surface.SLOPE_BRIGHTENING`).
 
     Notes
     -----
@@ -665,6 +685,7 @@ class RealWorld(World):
         mare_density_factor: float = 0.4,
         superposition: bool = True,
         copernican: bool = True,
+        slope_brightening: float | None = None,
     ) -> None:
         if not (np.isfinite(subdem_max_diameter_m) and subdem_max_diameter_m > 0):
             raise ConfigError(
@@ -688,6 +709,7 @@ class RealWorld(World):
             copernican=copernican,
             superposition=superposition,
             background_max_diameter_m=subdem_max_diameter_m,
+            slope_brightening=slope_brightening,
         )
         self.subdem_max_diameter_m = float(subdem_max_diameter_m)
         self.truth_min_dem_px = float(truth_min_dem_px)

@@ -271,17 +271,12 @@ REGRESSION_MIN_RECALL = 0.80
 REGRESSION_MIN_PRECISION = 0.90
 
 
-def test_regression_shipped_model_on_a_fixed_rendered_frame(
-    det: LunaNetDetector, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_regression_shipped_model_on_a_fixed_rendered_frame(det: LunaNetDetector) -> None:
     render = pytest.importorskip("lunanet.render")
     from lunanet.camera import Camera
     from lunanet.detect.metrics import match_detections
     from lunanet.protocol import FrameSpec
 
-    # The shipped weights were trained on renders without the steep-slope albedo (issue 13,
-    # lunanet.render.surface.SLOPE_BRIGHTENING); the frame is rendered as they were.
-    monkeypatch.setattr("lunanet.render.surface.SLOPE_BRIGHTENING", 0.0)
     # A held-out place (east longitude 160 deg), 120 km altitude (656 m/px), sun 30 deg.
     spec = FrameSpec.at(5.0, 160.0, 120e3, 0.3)
     frame = render.render_frame(spec.pose, Camera(), render.Sun(30.0, 120.0), 1.0, 1)

@@ -55,15 +55,37 @@ def test_shade_brightens_both_flanks_alike(slope_deg):
     np.testing.assert_array_equal(a_off, base)
 
 
-def test_rendered_crater_walls_are_brighter_in_albedo(monkeypatch, catalog):
-    world = World(catalog, seed=3)
+def test_rendered_crater_walls_are_brighter_in_albedo(catalog):
     pose = pose_over(-12.0, 33.0, 60.0)
     sun = Sun(25.0, 270.0)
-    on = render_radiance(pose, Camera(96, 96, 60.0), sun, world=world)
-    monkeypatch.setattr(fr, "SLOPE_BRIGHTENING", 0.0)
-    off = render_radiance(pose, Camera(96, 96, 60.0), sun, world=world)
+    on = render_radiance(pose, Camera(96, 96, 60.0), sun,
+                         world=World(catalog, seed=3, slope_brightening=None))
+    off = render_radiance(pose, Camera(96, 96, 60.0), sun, world=World(catalog, seed=3))
     ratio = on.albedo / off.albedo
     assert ratio.min() >= 1.0 - 1e-6
     assert ratio.max() > 1.05  # some slopes steeper than ~3 deg
     assert np.median(ratio) < 1.0 + SLOPE_BRIGHTENING  # most ground is gentler than 20 deg
     assert on.radiance.mean() > off.radiance.mean()
+
+
+def test_synthetic_world_keeps_its_photometry_and_the_real_world_brightens_slopes(catalog):
+    """The synthetic world renders as its shipped detectors were trained (gain 0); a real-
+    terrain world takes the fitted gain; a gain given to a world reaches the renderer."""
+    from lunanet.world import RealWorld
+
+    assert World(catalog).slope_brightening == 0.0
+    assert RealWorld(catalog, dem=object()).slope_brightening is None
+    pose, sun, cam = pose_over(-12.0, 33.0, 60.0), Sun(25.0, 270.0), Camera(64, 64, 60.0)
+    off = render_radiance(pose, cam, sun, world=World(catalog, seed=3))
+    half = render_radiance(pose, cam, sun, world=World(catalog, seed=3, slope_brightening=0.2))
+    full = render_radiance(pose, cam, sun, world=World(catalog, seed=3, slope_brightening=0.4))
+    r_half, r_full = half.albedo / off.albedo - 1.0, full.albedo / off.albedo - 1.0
+    steep = r_full > 0.05
+    assert steep.any()
+    np.testing.assert_allclose(r_half[steep], 0.5 * r_full[steep], rtol=1e-3)
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("nan"), float("inf"), True, "0.4"])
+def test_world_rejects_a_bad_slope_brightening(catalog, bad):
+    with pytest.raises(ConfigError, match="slope_brightening"):
+        World(catalog, slope_brightening=bad)

@@ -246,7 +246,7 @@ def render_radiance(
 
     # Shading of the draped surface (float32 is ample for points relative to the image centre).
     rad, lit = shade(rel + unit * h[..., None], view, albedo, hit, s, el, phi, g_unit,
-                      unit)
+                      unit, getattr(world, "slope_brightening", 0.0))
 
     # Crop to the camera grid; stray light.
     sl = (slice(my0, my0 + camera.height), slice(mx0, mx0 + camera.width))

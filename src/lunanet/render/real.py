@@ -65,8 +65,8 @@ bright ejecta halo and rays (albedo only).
 low-frequency mottling) is kept. The only real imagery at hand, the WAC morphologic mosaic, is
 a high-incidence shaded-relief product at 1.9 km whose brightness is dominated by topographic
 shading, not albedo; dividing the shading out through a 474 m DEM would leave mostly DEM
-artefacts. Modelled albedo also keeps WAC test regions out of the renderer. As in the synthetic
-renderer, steep slopes of the rendered surface (DEM plus sub-DEM detail) are brighter
+artefacts. Modelled albedo also keeps WAC test regions out of the renderer. Steep slopes of the
+rendered surface (DEM plus sub-DEM detail) are brighter
 (:func:`lunanet.render.surface.slope_albedo`: immature regolith on slopes): without it the
 WAC's brightness, binned by the GLD100 slope towards the sun, rises on sun-facing slopes as a
 16 deg sun's would but falls on the far slopes only as a 30 deg sun's would, which no single
@@ -852,7 +852,7 @@ def render_real_radiance(
     view = (origin - geo.g_unit * rho).astype(np.float32) - surf
     view *= (1.0 / np.sqrt(np.einsum("...i,...i->...", view, view)))[..., None]
     rad, lit = _sf.shade(surf, view, albedo, hit, geo.sun_s, geo.el, geo.phi, geo.g_unit,
-                          unit32)
+                          unit32, world.slope_brightening)
 
     # Parallax: each camera pixel takes the draped value of the ground point its ray hits.
     mx, my, _, t_hit, _ = _intersect(geo, pose, camera, h_tot)

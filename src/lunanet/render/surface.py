@@ -84,9 +84,10 @@ sun-facing side fits 16 deg and far side 30 deg; neither a pure Lambert nor a pu
 Lommel-Seeliger surface fits either, 0.17-0.27), also where the WAC and GLD100 are registered
 to 0.1-0.3 km (2.5 and 27.5 E alone: 0.05); the renders' pixel correlation with the WAC rises
 too (0.44 to 0.47 at 16 deg). ``python -m benchmarks.bench_likeness --fit-slope-albedo``.
-Applied alike to the synthetic and the real-terrain world. The slope is that of the rendered
-surface at the frame's own ground sample. 0 restores the renders before it bit for bit (the
-shipped detector weights were trained on those)."""
+The real-terrain world uses it by default; the synthetic world does not
+(:attr:`lunanet.world.World.slope_brightening`, default 0: the photometry its shipped detector
+weights, trinary parameters and noise models were made with). The slope is that of the
+rendered surface at the frame's own ground sample. A gain of 0 renders exactly as without it."""
 SLOPE_REF_DEG = 20.0
 """Slope (deg) at which the albedo gain is :data:`SLOPE_BRIGHTENING`."""
 SLOPE_CAP_DEG = 35.0
@@ -192,8 +193,8 @@ def crater_window(e: np.ndarray, xs: np.ndarray, ys: np.ndarray, wx: int, hx: in
 
 
 def shade(surf: np.ndarray, view: np.ndarray, albedo: np.ndarray, hit: np.ndarray,
-           s: np.ndarray, el: float, phi: float, g_unit: np.ndarray, up: np.ndarray | None = None
-           ) -> tuple[np.ndarray, np.ndarray]:
+           s: np.ndarray, el: float, phi: float, g_unit: np.ndarray, up: np.ndarray | None = None,
+           slope_gain: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Calibrated radiance and sunlit fraction of a grid of surface points (float32).
 
     Normals by central differences of ``surf`` (H, W, 3; m, relative to a point near the
@@ -203,7 +204,8 @@ def shade(surf: np.ndarray, view: np.ndarray, albedo: np.ndarray, hit: np.ndarra
     the shadows, scaled so that a flat :data:`ALBEDO_REF` surface under this sun reads
     :data:`RADIANCE_REF`; points off the Moon (``~hit``) are 0. Shared by the synthetic and
     the real-terrain renderers. With ``up`` (H, W, 3: unit local verticals) the albedo is
-    multiplied, in place, by :func:`slope_albedo` of each point's slope.
+    multiplied, in place, by :func:`slope_albedo` of each point's slope with gain ``slope_gain``
+    (``None``: :data:`SLOPE_BRIGHTENING`; 0: no change).
     """
     dx = np.empty_like(surf)
     dy = np.empty_like(surf)
@@ -217,10 +219,11 @@ def shade(surf: np.ndarray, view: np.ndarray, albedo: np.ndarray, hit: np.ndarra
     nz = dy[..., 0] * dx[..., 1] - dy[..., 1] * dx[..., 0]
     del dx, dy
     inv = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz + np.float32(1e-30))
-    if up is not None and SLOPE_BRIGHTENING > 0:
+    gain = SLOPE_BRIGHTENING if slope_gain is None else slope_gain
+    if up is not None and gain > 0:
         cos_t = (nx * up[..., 0] + ny * up[..., 1] + nz * up[..., 2]) * inv
         cos_t[~hit] = 1.0
-        albedo *= slope_albedo(cos_t)
+        albedo *= slope_albedo(cos_t, gain)
     s32 = s.astype(np.float32)
     mu0 = (nx * s32[0] + ny * s32[1] + nz * s32[2]) * inv
     mu = (nx * view[..., 0] + ny * view[..., 1] + nz * view[..., 2]) * inv
