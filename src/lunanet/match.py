@@ -60,6 +60,19 @@ each a function of its own that :func:`match_craters` calls in turn:
      :attr:`MatchConfig.single_max_sigma_px` (a lone pair cannot be cross-checked);
    * anything else: no match in this frame.
 
+   Every pair so accepted then passes a consistency test (``_check_consistency``): its
+   centre distance to the shift-corrected prediction under ``J P+ J^T + R`` plus its squared
+   size z-score, the size measured against the frame's median diameter ratio, must stay below
+   a chi-square (3 dof) quantile (:attr:`MatchConfig.accept_chi2`, 99 % by default; the wide
+   gate is the 99.9 % one and RANSAC's inlier threshold bounds the centre alone), and its
+   detected diameter must be at least :attr:`MatchConfig.min_size_ratio` (0.78) of the
+   catalog's. The right crater found with a rim 25-35 % too small (an inner edge or partial
+   arc), or 15-20 % too large with its centre a fifth of the radius off (a merged rim),
+   passed the earlier stages: those were all of LunaNet's false matches in the closed loop
+   (issue 15, ``benchmarks/bench_false_matches.py``, 24 training-region trajectories of the
+   synthetic world: 3.9 % of the fused matches before, 0.37 % after, for 3.7 % fewer correct
+   ones and a final position error 20 +- 11 m lower; trinary 0.34 % and 0.03 %, 1.2 % fewer).
+
 4. **Result.** :class:`Match` records (``_match_records``) and per-frame statistics in
    :class:`MatchResult`.
 
@@ -91,7 +104,7 @@ Kuhn, H. W. (1955), "The Hungarian method for the assignment problem"; solved he
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from itertools import combinations
 from typing import Any
 
@@ -178,6 +191,28 @@ class MatchConfig:
         biased, and whether they are in the frame at all is uncertain.
     max_candidates : int
         Cap on the wide-gate candidate pairs kept for the vote (lowest cost first).
+    accept_chi2 : float
+        Consistency test of every accepted pair (:func:`_check_consistency`, after RANSAC or
+        the fallback): its centre Mahalanobis distance to the shift-corrected prediction
+        (2 dof) plus the squared size z-score, the size error measured from the frame's own
+        median diameter ratio (the detector's common size bias and the altitude scale
+        removed), must stay below this chi-square (3 dof) quantile; pairs above it are
+        dropped. 0: off. Drops the right crater found with a rim of the wrong size or a
+        displaced centre (a partial, merged or inner rim), which the wide gate admits. Default
+        11.34, the 99 % quantile, chosen on 24 training-region trajectories of the synthetic
+        world (``python -m benchmarks.bench_false_matches --trajectories 24 --detectors
+        lunanet,trinary --match accept_chi2=X``): 9.35 (97.5 %) / 10.0 / 11.34 / 12.84 (99.5 %)
+        / 16.27 (99.9 %) / off gave LunaNet false-match rates 0.25 / 0.28 / 0.41 / 0.51 / 0.60 /
+        0.60 % (with ``min_size_ratio`` 0.78) and trinary 0.07 / 0.09 / 0.11 / 0.12 / 0.29 /
+        0.30 %, but below 11.34 the trinary's final error rose from 149-156 m to 192 m (it drops
+        its heavy-tailed but correct centres).
+    min_size_ratio : float
+        Part of the same test, one-sided: a pair whose detected diameter is below this fraction
+        of the (shift-corrected) predicted catalog diameter is dropped: a rim that much
+        smaller than the catalog's is an inner edge, a floor or a partial arc, whose centre is
+        off too (LunaNet's correct rims are ~6 % smaller than the catalog's on median, 1 % of
+        them below 0.78, and their error tail is on the small side, which the Gaussian test
+        above does not bound; 0.78 chosen on training-region trajectories). In [0, 1); 0: off.
     """
 
     detection_sigma_px: float = 1.0
@@ -201,6 +236,8 @@ class MatchConfig:
     allow_single: bool = True
     ignore_outside_image: bool = True
     max_candidates: int = 300
+    accept_chi2: float = 11.34
+    min_size_ratio: float = 0.78
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -220,9 +257,12 @@ class MatchConfig:
             if getattr(self, name) <= 0:
                 raise ConfigError(f"MatchConfig.{name} must be > 0; got {getattr(self, name)}")
         for name in ("catalog_sigma_m", "margin_sigma", "edge_margin_px", "min_diameter_px",
-                     "max_affine_distortion"):
+                     "max_affine_distortion", "accept_chi2"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"MatchConfig.{name} must be >= 0; got {getattr(self, name)}")
+        if not 0.0 <= self.min_size_ratio < 1.0:
+            raise ConfigError(f"MatchConfig.min_size_ratio must be in [0, 1) (0: off); got "
+                              f"{self.min_size_ratio}")
         for name, lo in (("min_ransac_pairs", 3), ("min_inliers", 3), ("ransac_max_trials", 1),
                          ("max_candidates", 1)):
             v = getattr(self, name)
@@ -315,6 +355,9 @@ class MatchResult:
         Margin (px) the prediction grew the image by.
     elapsed_ms : float
         Wall time of the call (ms), catalog query included.
+    n_inconsistent : int
+        Pairs that RANSAC or the fallback accepted and the consistency test
+        (:attr:`MatchConfig.accept_chi2`) then dropped.
     """
 
     matches: tuple[Match, ...]
@@ -333,6 +376,7 @@ class MatchResult:
     expected_ellipses: np.ndarray = field(repr=False)
     margin_px: float = 0.0
     elapsed_ms: float = 0.0
+    n_inconsistent: int = 0
 
     @property
     def n_matches(self) -> int:
@@ -362,6 +406,7 @@ class MatchResult:
             "method": self.method,
             "margin_px": float(self.margin_px),
             "elapsed_ms": float(self.elapsed_ms),
+            "n_inconsistent": int(self.n_inconsistent),
         }
 
 
@@ -866,6 +911,9 @@ class _Assignment:
     c_post: np.ndarray  # (N, M) posterior cost matrix (inadmissible pairs at _BIG)
     rows: np.ndarray  # (A,) assigned detection rows
     cols: np.ndarray  # (A,) their predicted-crater rows
+    s_post: np.ndarray | None = None  # (M, 2, 2) px^2, posterior predicted-centre covariance
+    diam_shift: np.ndarray | None = None  # (M,) px, predicted diameters after the shift
+    dvar_post: np.ndarray | None = None  # (M,) px^2, their posterior variance
 
 
 @dataclass(frozen=True, eq=False)
@@ -1009,7 +1057,7 @@ def _assign_pairs(
         allowed[:, _outside_image(shifted, camera)] = False
     c_post = np.where(allowed, c_post, _BIG)
     rows, cols = _gated_assignment(c_post, cfg.gate_chi2)
-    return _Assignment(shifted, c_post, rows, cols)
+    return _Assignment(shifted, c_post, rows, cols, s_post, diam_shift, dvar_post)
 
 
 def _verify_ransac(
@@ -1087,6 +1135,58 @@ def _fallback_rule(
         return _Verdict.none(n_inliers, fallback=True)
     residual = np.hypot(*(det[acc_rows, :2] - assign.shifted[acc_cols]).T)
     return _Verdict(acc_rows, acc_cols, residual, None, n_inliers, method, fallback=True)
+
+
+def _check_consistency(verdict: _Verdict, det: np.ndarray, det_diam: np.ndarray,
+                       assign: _Assignment, cfg: MatchConfig) -> tuple[_Verdict, int]:
+    """Stage 3b: drop accepted pairs whose rim disagrees with its prediction in size and place.
+
+    For an accepted pair of detection ``i`` and predicted crater ``j``::
+
+        m2 = (c_i - c'_j)^T S+_j^-1 (c_i - c'_j)            centre, 2 dof
+        z  = (D_i / D'_j - 1 - b) D'_j / sigma_Dj            size, 1 dof
+
+    with ``c'_j``, ``D'_j`` the prediction moved by the voted shift, ``S+_j = J P+ J^T + R``
+    and ``sigma_Dj^2`` the diameter variance under the shift's posterior (the relative
+    ``diameter_sigma_frac``, the ``diameter_sigma_px`` floor and the position term), as in
+    the assignment cost; ``b`` is the median of ``D_i / D'_j - 1`` over the accepted pairs
+    when there are at least ``cfg.min_inliers`` of them (else 0): the frame's common size
+    ratio, which is no error of one pair (a detector that finds rims a few percent inside the
+    catalog's, an altitude error). A pair is kept when ``m2 + z^2 < cfg.accept_chi2`` and
+    ``D_i / D'_j >= cfg.min_size_ratio``: one-sided and against the catalog diameter itself, so
+    that a region where the detector finds every rim too small cannot move the reference
+    (either test off at 0). The assignment cost differs from ``m2 + z^2`` only by ``b``, and
+    its gate is much wider. Measured with LunaNet on training-region trajectories
+    (``benchmarks/bench_false_matches.py``), the pairs that pass the assignment and RANSAC but
+    fail this test are mostly the right crater found with a rim 25-35 % too small (an inner
+    edge or partial arc) or 15-20 % too large with its centre a fifth to a quarter of the
+    radius off (a merged rim): the "false matches" of the loop's detector metric.
+
+    Returns the verdict without the dropped pairs (``method == "none"`` when none is left)
+    and the number dropped.
+    """
+    rows, cols = verdict.rows, verdict.cols
+    if (cfg.accept_chi2 <= 0 and cfg.min_size_ratio <= 0) or len(rows) == 0 \
+            or assign.s_post is None:
+        return verdict, 0
+    d = det[rows, :2] - assign.shifted[cols]
+    m2 = np.einsum("ka,kab,kb->k", d, _inv2(assign.s_post[cols]), d)
+    dpred = assign.diam_shift[cols]
+    ratio = det_diam[rows] / dpred - 1.0
+    b = float(np.median(ratio)) if len(rows) >= cfg.min_inliers else 0.0
+    z = (ratio - b) * dpred / np.sqrt(assign.dvar_post[cols])
+    keep = np.ones(len(rows), dtype=bool)
+    if cfg.accept_chi2 > 0:
+        keep &= m2 + z * z < cfg.accept_chi2
+    if cfg.min_size_ratio > 0:
+        keep &= 1.0 + ratio >= cfg.min_size_ratio
+    n_drop = int(np.sum(~keep))
+    if n_drop == 0:
+        return verdict, 0
+    if not np.any(keep):
+        return _Verdict.none(verdict.n_inliers, verdict.fallback), n_drop
+    return replace(verdict, rows=rows[keep], cols=cols[keep],
+                   residual=verdict.residual[keep]), n_drop
 
 
 def _match_records(
@@ -1189,6 +1289,7 @@ def match_craters(
     if verdict.method == "none" and len(assign.rows) > 0:
         verdict = _fallback_rule(det, pred, cands, shift, assign, cfg,
                                 n_inliers=verdict.n_inliers)
+    verdict, n_inconsistent = _check_consistency(verdict, det, det_diam, assign, cfg)
     return MatchResult(
         matches=_match_records(verdict, det, given, catalog, pred, assign.c_post),
         n_detections=n_det,
@@ -1206,4 +1307,5 @@ def match_craters(
         expected_ellipses=pred.ellipses,
         margin_px=pred.margin_px,
         elapsed_ms=(time.perf_counter() - t0) * 1e3,
+        n_inconsistent=n_inconsistent,
     )

@@ -366,6 +366,8 @@ class MatchSection(_Model):
     allow_single: bool = Field(True, strict=True)
     ignore_outside_image: bool = Field(True, strict=True)
     max_candidates: int = Field(300, ge=1, strict=True)
+    accept_chi2: float = _finite(default=11.34, ge=0.0)
+    min_size_ratio: float = _finite(default=0.78, ge=0.0, lt=1.0)
 
     @model_validator(mode="after")
     def _valid_match_config(self) -> MatchSection:
