@@ -318,6 +318,26 @@ def fit_ellipses_batched(points: np.ndarray, mask: np.ndarray) -> tuple[np.ndarr
     return out, res
 
 
+def _duplicate_groups(arr: np.ndarray, order: np.ndarray, center_px: float, center_frac: float,
+                      radius_frac: float):
+    """Greedy duplicate groups of ellipse rows ``arr`` (N, 5): in ``order``, each row not yet
+    taken leads a group of itself and every untaken row whose centre is within
+    ``max(center_px, center_frac * r)`` and whose mean radius is within ``radius_frac * r``
+    (``r`` the larger mean radius of the two). Yields ``(leader, members)`` (a boolean mask)."""
+    r = np.sqrt(arr[:, 2] * arr[:, 3])
+    used = np.zeros(len(arr), dtype=bool)
+    for i in order:
+        if used[i]:
+            continue
+        rmax = np.maximum(r, r[i])
+        dist = np.hypot(arr[:, 0] - arr[i, 0], arr[:, 1] - arr[i, 1])
+        dup = (~used) & (dist <= np.maximum(center_px, center_frac * rmax))
+        dup &= np.abs(r - r[i]) <= radius_frac * rmax
+        dup[i] = True
+        used |= dup
+        yield int(i), dup
+
+
 def merge_duplicates(
     ellipses: list[Ellipse],
     weights: list[float] | np.ndarray | None = None,
@@ -343,19 +363,9 @@ def merge_duplicates(
     if w.shape != (n,):
         raise ConfigError(f"weights must have one value per ellipse ({n}); got {w.shape}")
     arr = np.array([e.as_array() for e in ellipses])
-    r = np.sqrt(arr[:, 2] * arr[:, 3])
-    order = np.argsort(-w, kind="stable")
-    used = np.zeros(n, dtype=bool)
     out: list[Ellipse] = []
-    for i in order:
-        if used[i]:
-            continue
-        rmax = np.maximum(r, r[i])
-        dist = np.hypot(arr[:, 0] - arr[i, 0], arr[:, 1] - arr[i, 1])
-        dup = (~used) & (dist <= np.maximum(center_px, center_frac * rmax))
-        dup &= np.abs(r - r[i]) <= radius_frac * rmax
-        dup[i] = True
-        used |= dup
+    for i, dup in _duplicate_groups(arr, np.argsort(-w, kind="stable"), center_px, center_frac,
+                                    radius_frac):
         ww = w[dup] / w[dup].sum()
         x, y, a, b = (ww[:, None] * arr[dup, :4]).sum(axis=0)
         a, b = max(a, b), min(a, b)
@@ -459,17 +469,9 @@ def merge_scales(
     # Rank: 0 for levels that see the rim whole (finest first), then by how far above.
     excess = np.where(r_own <= max_radius_px, 0.0, np.log(r_own / max_radius_px))
     order = np.lexsort((np.arange(len(arr)), -sc, excess))
-    used = np.zeros(len(arr), dtype=bool)
     keep = np.zeros(len(arr), dtype=bool)
-    for i in order:
-        if used[i]:
-            continue
-        rmax = np.maximum(r, r[i])
-        dist = np.hypot(arr[:, 0] - arr[i, 0], arr[:, 1] - arr[i, 1])
-        dup = (~used) & (dist <= np.maximum(center_px, center_frac * rmax))
-        dup &= np.abs(r - r[i]) <= radius_frac * rmax
-        used |= dup
-        used[i] = keep[i] = True
+    for i, _ in _duplicate_groups(arr, order, center_px, center_frac, radius_frac):
+        keep[i] = True
     return [Ellipse.from_array(row) for row in arr[keep]]
 
 
