@@ -38,6 +38,9 @@ WorldOpt = typer.Option("real", "--world", help="real (GLD100 terrain: the DEM m
 DemDirOpt = typer.Option(None, "--dem-dir", help="Real world: DEM GeoTIFF or folder "
                          "(default: $LUNANET_DEM_DIR, the user cache, the region shipped in "
                          "the package).")
+TruthNoiseOpt = typer.Option(0.75, "--truth-noise-px", help="truth detector: centre noise, px.")
+TruthFalseOpt = typer.Option(0.2, "--truth-false-fraction", help="truth detector: share of "
+                             "injected false rims.")
 
 
 def write_json(path: Path | None, payload: dict[str, Any], *,
@@ -630,10 +633,8 @@ def evaluate_matcher_cmd(
     calibrate_frames: int = typer.Option(0, "--calibrate-frames", help="First measure the "
                                          "detector's noise model on this many training-region "
                                          "frames (0: defaults)."),
-    truth_noise_px: float = typer.Option(0.75, "--truth-noise-px", help="truth detector: "
-                                         "centre noise, px."),
-    truth_false_fraction: float = typer.Option(0.2, "--truth-false-fraction", help="truth "
-                                               "detector: share of injected false rims."),
+    truth_noise_px: float = TruthNoiseOpt,
+    truth_false_fraction: float = TruthFalseOpt,
     truth_drop_fraction: float = typer.Option(0.0, "--truth-drop-fraction", help="truth "
                                               "detector: share of true rims dropped."),
     world: str = WorldOpt,
@@ -725,10 +726,8 @@ def evaluate_identification_cmd(
     source: str = typer.Option("auto", "--source", help="auto, render or synthetic (truth "
                                "detector only: no image)."),
     region: str = typer.Option("held_out", "--region", help="held_out, train or any."),
-    truth_noise_px: float = typer.Option(0.75, "--truth-noise-px", help="truth detector: "
-                                         "centre noise, px."),
-    truth_false_fraction: float = typer.Option(0.2, "--truth-false-fraction", help="truth "
-                                               "detector: share of injected false rims."),
+    truth_noise_px: float = TruthNoiseOpt,
+    truth_false_fraction: float = TruthFalseOpt,
     world: str = WorldOpt,
     dem_dir: Path | None = DemDirOpt,
     json_path: Path | None = JsonOpt,
