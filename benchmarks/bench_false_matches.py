@@ -12,7 +12,8 @@ writes ``benchmarks/results/false_matches_train_shipped.json`` by default). Two 
    seconds.
 2. **Replay**: a :class:`lunanet.nav.navigator.Navigator` configured as the trial's
    (``TrajectorySetup.navigator_config``), optionally with ``--match key=value`` overrides of
-   :class:`lunanet.match.MatchConfig`, flies the recorded frames; every accepted match is
+   :class:`lunanet.match.MatchConfig` (and ``--ekf key=value`` of
+   :class:`lunanet.nav.ekf.EKFConfig`), flies the recorded frames; every accepted match is
    classified (:func:`classify_match`) and the false-match rate, correct matches per frame and
    final position error are printed per detector, with a table of the false matches by kind,
    by crater size and by frame (``--rows``: every classified match, JSON).
@@ -134,7 +135,7 @@ def classify_match(m, det_row: np.ndarray, tid: int, frame: dict, all_ids: np.nd
 
 
 def replay(config, seed: int, detector: str, path: Path, overrides: dict | None = None,
-           nav_config=None) -> dict:
+           nav_config=None, ekf_overrides: dict | None = None) -> dict:
     """Fly the recorded frames of one trajectory; per-frame figures and classified matches."""
     from lunanet.nav.navigator import Navigator
     from lunanet.sim.trial import _MATCH, TrajectorySetup, _Identifier, navigation_catalog
@@ -146,6 +147,8 @@ def replay(config, seed: int, detector: str, path: Path, overrides: dict | None 
     cfg = setup.navigator_config(detector) if nav_config is None else nav_config
     if overrides:
         cfg = replace(cfg, match=replace(cfg.match, **overrides))
+    if ekf_overrides:
+        cfg = replace(cfg, ekf=replace(cfg.ekf, **ekf_overrides))
     nav = Navigator(setup.camera, cat, None, cfg, position=setup.x0_position,
                     velocity=setup.x0_velocity,
                     seed=int(np.random.default_rng([seed, _MATCH]).integers(2**31)),
@@ -232,11 +235,11 @@ def _binned(rows: list[dict], key: str, edges: tuple) -> list[dict]:
     return out
 
 
-def _parse_overrides(items: list[str]) -> dict:
+def _parse_overrides(items: list[str], option: str = "--match") -> dict:
     out = {}
     for it in items:
         if "=" not in it:
-            raise ConfigError(f"--match takes key=value; got {it!r}")
+            raise ConfigError(f"{option} takes key=value; got {it!r}")
         k, v = it.split("=", 1)
         v = v.strip()
         out[k.strip()] = (v.lower() == "true") if v.lower() in ("true", "false") else (
@@ -259,6 +262,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--frames", type=int, default=120)
     ap.add_argument("--world", default="synthetic")
     ap.add_argument("--match", nargs="*", default=[], help="MatchConfig overrides key=value")
+    ap.add_argument("--ekf", nargs="*", default=[],
+                    help="EKFConfig overrides key=value (e.g. gate_probability=0.99)")
     ap.add_argument("--rows", type=Path, help="write every classified match here (JSON)")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     a = ap.parse_args(argv)
@@ -267,19 +272,22 @@ def main(argv: list[str] | None = None) -> dict:
              else clear_seeds(config, a.first_seed, a.trajectories))
     detectors = [d.strip() for d in a.detectors.split(",") if d.strip()]
     overrides = _parse_overrides(a.match)
+    ekf_overrides = _parse_overrides(a.ekf, "--ekf")
     t0 = time.time()
     res: dict = {"command": "python -m benchmarks.bench_false_matches "
                  + " ".join(sys.argv[1:] if argv is None else argv),
-                 "seeds": seeds, "overrides": overrides, "world": a.world,
+                 "seeds": seeds, "overrides": overrides, "ekf_overrides": ekf_overrides,
+                 "world": a.world,
                  "frames_per_trajectory": a.frames, "by_detector": {}}
     all_rows = []
     paths = {s: record(config, s, detectors, a.cache) for s in seeds}
     for d in detectors:
-        runs = [replay(config, s, d, paths[s][d], overrides) for s in seeds]
+        runs = [replay(config, s, d, paths[s][d], overrides, ekf_overrides=ekf_overrides)
+                for s in seeds]
         res["by_detector"][d] = summarise(runs)
         all_rows.extend(dict(r, detector=d) for run in runs for r in run["rows"])
     res["seconds"] = time.time() - t0
-    print(f"seeds {seeds} overrides {overrides}")
+    print(f"seeds {seeds} overrides {overrides} ekf {ekf_overrides}")
     print(f"{'detector':<9}{'frames':>7}{'acc':>6}{'false':>6}{'FMR':>8}{'ok/frame':>9}"
           f"{'final m':>9}{'mean m':>8}  false by kind")
     for d, s in res["by_detector"].items():

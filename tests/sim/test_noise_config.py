@@ -107,7 +107,8 @@ def test_default_figures_are_the_detectors_measured_ones_and_toml_overrides_each
     head = 'frames = 3\ndetectors = ["lunanet"]\nbrightness = [1.0]\nworld = "synthetic"\n'
     p = tmp_path / "s.toml"
     p.write_text(head)
-    nc = TrajectorySetup(load_config(p), 2).navigator_config("lunanet")
+    # the figures themselves (what the bound uses; the filter's tuning: test_filter_tuning.py)
+    nc = TrajectorySetup(load_config(p), 2).navigator_config("lunanet", tuned=False)
     want = measured_noise("lunanet", "synthetic")
     assert nc.ekf.pixel_sigma_px == nc.match.detection_sigma_px == want["pixel_sigma_px"]
     assert nc.match.diameter_sigma_frac == want["diameter_sigma_frac"]
@@ -116,6 +117,7 @@ def test_default_figures_are_the_detectors_measured_ones_and_toml_overrides_each
     assert load_config(p).filter.noise_figures("lunanet", "synthetic").sun_bias_over_r == \
         want["sun_bias_over_r"]
     p.write_text(head + "[filter]\npixel_sigma_px = 0.31\nsun_bias_over_r = 0.0\n"
+                 "pixel_sigma_factor = 1\ncatalog_error_factor = 1\n"
                  "[match]\ndiameter_sigma_frac = 0.2\n" + TABLE)
     cfg = load_config(p)
     nc = TrajectorySetup(cfg, 2).navigator_config("lunanet")

@@ -78,23 +78,62 @@ MEASURED_NOISE_FILE = "measured_noise.json"
 (``lunanet/detect/weights/measured_noise.json``; written by ``python -m
 benchmarks.bench_noise_model --package-data ...``, each entry with its provenance)."""
 
+FILTER_TUNING_FILE = "filter_tuning.json"
+"""The navigation filter's tuning of each shipped detector, beside its measured noise
+(``lunanet/detect/weights/filter_tuning.json``; written by ``python -m benchmarks.tune_filter
+--package-data ...`` from closed-loop replays on training-region trajectories)."""
+
 _NOISE_CACHE: dict[str, Any] = {}
 
 
-def _noise_table() -> dict[str, Any]:
-    if "table" not in _NOISE_CACHE:
+def _package_table(filename: str, what: str) -> dict[str, Any]:
+    if filename not in _NOISE_CACHE:
         from importlib.resources import files
 
-        path = files("lunanet.detect").joinpath("weights", MEASURED_NOISE_FILE)
+        path = files("lunanet.detect").joinpath("weights", filename)
         try:
             table = json.loads(path.read_text())
         except FileNotFoundError:
             table = {"detectors": {}}
         except (OSError, ValueError) as exc:
-            raise ConfigError(f"the package's measured noise file {path} cannot be read: "
+            raise ConfigError(f"the package's {what} file {path} cannot be read: "
                               f"{exc}; reinstall lunanet") from None
-        _NOISE_CACHE["table"] = table
-    return _NOISE_CACHE["table"]
+        _NOISE_CACHE[filename] = table
+    return _NOISE_CACHE[filename]
+
+
+def _noise_table() -> dict[str, Any]:
+    return _package_table(MEASURED_NOISE_FILE, "measured noise")
+
+
+def _check_pair(name: str, world: str) -> str:
+    key = str(name).strip().lower()
+    if key not in _FACTORIES:
+        raise ConfigError(f"unknown detector {name!r}; accepted: {', '.join(DETECTOR_NAMES)}")
+    if world not in ("real", "synthetic"):
+        raise ConfigError(f"unknown world {world!r}; accepted: real, synthetic")
+    return key
+
+
+def filter_tuning(name: str, world: str) -> dict[str, Any] | None:
+    """The filter tuning of detector ``name`` in ``world``, or None (untuned: factors 1).
+
+    An entry of :data:`FILTER_TUNING_FILE`: ``pixel_sigma_factor`` and
+    ``catalog_error_factor``, the factors the navigator applies to the detector's measured
+    centre noise and landmark error in its filter and matcher (the bound keeps the measured
+    figures; :class:`lunanet.sim.scenario.FilterConfig`), chosen by closed-loop replays of
+    training-region trajectories, with ``provenance`` (command, trajectories, the grid). The
+    truth detector has none (its noise is exactly what it injects). A copy.
+
+    Raises
+    ------
+    ConfigError
+        Unknown detector name or world.
+    """
+    key = _check_pair(name, world)
+    entry = _package_table(FILTER_TUNING_FILE, "filter tuning").get("detectors", {}).get(
+        key, {}).get(world)
+    return None if entry is None else json.loads(json.dumps(entry))
 
 
 def measured_noise(name: str, world: str) -> dict[str, Any] | None:
@@ -117,11 +156,7 @@ def measured_noise(name: str, world: str) -> dict[str, Any] | None:
     ConfigError
         Unknown detector name or world.
     """
-    key = str(name).strip().lower()
-    if key not in _FACTORIES:
-        raise ConfigError(f"unknown detector {name!r}; accepted: {', '.join(DETECTOR_NAMES)}")
-    if world not in ("real", "synthetic"):
-        raise ConfigError(f"unknown world {world!r}; accepted: real, synthetic")
+    key = _check_pair(name, world)
     if key == "truth":
         from lunanet.detect.truth import TruthDetector
 

@@ -40,7 +40,7 @@ selects or overrides them.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -134,6 +134,15 @@ class CatalogErrorModel:
         return {s: {"s0_m": getattr(self, s).s0_m, "k_radius": getattr(self, s).k_radius}
                 for s in SOURCES}
 
+    def scaled(self, factor: float) -> CatalogErrorModel:
+        """Every sigma times ``factor`` (> 0): ``s0`` and ``k`` of each source scaled."""
+        f = float(factor)
+        if not (math.isfinite(f) and f > 0):
+            raise ConfigError(f"a catalog error factor must be finite and > 0; got {factor!r}")
+        return CatalogErrorModel(**{s: SourceError(getattr(self, s).s0_m * f,
+                                                   getattr(self, s).k_radius * f)
+                                    for s in SOURCES})
+
     @property
     def is_constant(self) -> bool:
         """Whether every crater gets the same sigma (no radius term, equal sources)."""
@@ -223,6 +232,12 @@ class NoiseFigures:
         lunanet/synthetic (lunanet/detect/weights/measured_noise.json)"``, ``"default"``).
     provenance : dict or None
         The measured entry's provenance (command, frames, seed, weights SHA-256), if used.
+    pixel_sigma_factor, catalog_error_factor : float
+        The filter's tuning (:func:`lunanet.detect.registry.filter_tuning`): the filter and
+        the matcher assume these multiples of the centre noise and of the horizontal landmark
+        error; the bound keeps the figures themselves. :meth:`tuned` applies them.
+    tuning_applied : bool
+        Whether the figures above already include the factors (:meth:`tuned`).
     """
 
     pixel_sigma_px: float
@@ -233,9 +248,29 @@ class NoiseFigures:
     sources: dict
     provenance: dict | None = None
     sun_bias_over_r: float = 0.0
+    pixel_sigma_factor: float = 1.0
+    catalog_error_factor: float = 1.0
+    tuning_applied: bool = False
+
+    @property
+    def feature_sigma_horizontal_m(self) -> float:
+        """Horizontal landmark error where no ``catalog_error`` model applies, m."""
+        return self.feature_sigma_m * (self.catalog_error_factor if self.tuning_applied else 1.0)
+
+    def tuned(self) -> NoiseFigures:
+        """The figures the filter and the matcher run with: the tuning factors applied."""
+        if self.tuning_applied:
+            return self
+        ce = (None if self.catalog_error is None
+              else self.catalog_error.scaled(self.catalog_error_factor))
+        return replace(self, pixel_sigma_px=self.pixel_sigma_px * self.pixel_sigma_factor,
+                       catalog_error=ce, tuning_applied=True)
 
     def to_dict(self) -> dict:
-        """JSON form (what ``navigate`` and ``montecarlo`` record under ``noise``)."""
+        """JSON form (what ``navigate`` and ``montecarlo`` record under ``noise``): the
+        figures, the tuning factors, and under ``filter`` what the filter and the matcher
+        assume with them."""
+        t = self.tuned()
         return {
             "pixel_sigma_px": self.pixel_sigma_px,
             "catalog_error": None if self.catalog_error is None else self.catalog_error.to_dict(),
@@ -243,6 +278,13 @@ class NoiseFigures:
             "diameter_sigma_frac": self.diameter_sigma_frac,
             "accel_sigma_m_s2": self.accel_sigma_m_s2,
             "sun_bias_over_r": self.sun_bias_over_r,
+            "pixel_sigma_factor": self.pixel_sigma_factor,
+            "catalog_error_factor": self.catalog_error_factor,
+            "tuning_applied": self.tuning_applied,
+            "filter": {"pixel_sigma_px": t.pixel_sigma_px,
+                       "catalog_error": None if t.catalog_error is None
+                       else t.catalog_error.to_dict(),
+                       "feature_sigma_horizontal_m": t.feature_sigma_horizontal_m},
             "sources": dict(self.sources),
             "provenance": self.provenance,
         }

@@ -208,6 +208,16 @@ class FilterConfig(_Model):
 
     The matcher's diameter error is ``[match] diameter_sigma_frac`` (:class:`MatchSection`),
     likewise the detector's measured figure when not given.
+
+    Filter tuning (what the filter and the matcher assume, not what the bound uses):
+
+    * ``pixel_sigma_factor``, ``catalog_error_factor``: the filter's and the matcher's centre
+      noise and landmark error are these multiples of the figures above (a landmark model's
+      ``s0`` and ``k`` both, or the constant horizontal ``feature_sigma_m``); the posterior
+      Cramer-Rao bound keeps the figures themselves, the noise the detections have.
+      ``None`` (not given): the detector's shipped tuning
+      (:func:`lunanet.detect.registry.filter_tuning`, chosen by closed-loop replays of
+      training-region trajectories), else 1 (untuned); 1 turns the tuning off.
     """
 
     accel_sigma_m_s2: float = _finite(0.1, gt=0.0)
@@ -217,6 +227,8 @@ class FilterConfig(_Model):
     init_velocity_sigma_m_s: float = _finite(1.0, gt=0.0)
     catalog_error: dict[str, CatalogErrorConfig] | None = None
     sun_bias_over_r: float | None = _finite(None, ge=-0.5, le=0.5)
+    pixel_sigma_factor: float | None = _finite(None, gt=0.0, le=10.0)
+    catalog_error_factor: float | None = _finite(None, gt=0.0, le=10.0)
 
     @field_validator("catalog_error", mode="before")
     @classmethod
@@ -295,30 +307,55 @@ class FilterConfig(_Model):
             sun, sources["sun_bias_over_r"] = float(measured["sun_bias_over_r"]), where
         else:
             sun, sources["sun_bias_over_r"] = 0.0, "default (none)"
+        factors = self._tuning_factors(detector, world_kind, sources)
         used = any(v.startswith(where) for v in sources.values())
         return NoiseFigures(pixel_sigma_px=float(pixel), catalog_error=model,
-                            sun_bias_over_r=float(sun),
+                            sun_bias_over_r=float(sun), **factors,
                             feature_sigma_m=self.feature_sigma_m,
                             diameter_sigma_frac=float(dfrac),
                             accel_sigma_m_s2=self.accel_sigma_m_s2, sources=sources,
                             provenance=(measured or {}).get("provenance") if used else None)
 
+    def _tuning_factors(self, detector: str | None, world_kind: str, sources: dict
+                        ) -> dict[str, float]:
+        """The filter tuning factors of ``detector`` (this table, else its shipped tuning,
+        else 1); records where each came from in ``sources``."""
+        from lunanet.detect.registry import filter_tuning
+
+        tuned = filter_tuning(detector, world_kind) if detector in DETECTOR_NAMES else None
+        out = {}
+        for name in ("pixel_sigma_factor", "catalog_error_factor"):
+            given = getattr(self, name)
+            if given is not None:
+                out[name], sources[name] = float(given), "config [filter]"
+            elif tuned and tuned.get(name) is not None:
+                out[name] = float(tuned[name])
+                sources[name] = (f"tuned {detector}/{world_kind} "
+                                 "(lunanet/detect/weights/filter_tuning.json)")
+            else:
+                out[name], sources[name] = 1.0, "default (1: untuned)"
+        return out
+
     def navigator_config(self, detector: str | None, world_kind: str,
-                         match: MatchSection | None = None) -> NavigatorConfig:
+                         match: MatchSection | None = None, *, tuned: bool = True
+                         ) -> NavigatorConfig:
         """The :class:`lunanet.nav.navigator.NavigatorConfig` of ``detector``: every noise
-        figure from :meth:`noise_figures` (filter, matcher and, through the trial, the bound),
-        the matcher's other settings from ``match`` (``[match]``)."""
+        figure from :meth:`noise_figures`, the matcher's other settings from ``match``
+        (``[match]``). ``tuned``: the filter's and matcher's figures with the tuning factors
+        (what the navigator runs); ``False``: the figures themselves (what the bound uses)."""
         from lunanet.nav.ekf import EKFConfig
         from lunanet.nav.navigator import NavigatorConfig
 
         n = self.noise_figures(detector, world_kind, match)
+        if tuned:
+            n = n.tuned()
         match = MatchSection() if match is None else match
         return NavigatorConfig(
             ekf=EKFConfig(accel_sigma_m_s2=n.accel_sigma_m_s2, pixel_sigma_px=n.pixel_sigma_px,
-                          feature_sigma_horizontal_m=n.feature_sigma_m,
+                          feature_sigma_horizontal_m=n.feature_sigma_horizontal_m,
                           feature_sigma_vertical_m=n.feature_sigma_m),
             match=match.match_config(detection_sigma_px=n.pixel_sigma_px,
-                                     catalog_sigma_m=n.feature_sigma_m,
+                                     catalog_sigma_m=n.feature_sigma_horizontal_m,
                                      diameter_sigma_frac=n.diameter_sigma_frac),
             init_position_sigma_m=self.init_position_sigma_m,
             init_velocity_sigma_m_s=self.init_velocity_sigma_m_s,
@@ -620,12 +657,12 @@ class ScenarioConfig(_Model):
 
     def measured_noise_figures(self) -> dict:
         """Per detector of the run, its noise figures (:meth:`FilterConfig.noise_figures`)
-        when any of them is a measured one (not in the TOML); empty when all come from the
-        config or the defaults. Part of :meth:`digest`."""
+        when any of them is a measured one or a shipped tuning factor (not in the TOML);
+        empty when all come from the config or the defaults. Part of :meth:`digest`."""
         out = {}
         for d in self.detectors:
             n = self.filter.noise_figures(d, self.world.kind, self.match)
-            if any(v.startswith("measured") for v in n.sources.values()):
+            if any(v.startswith(("measured", "tuned")) for v in n.sources.values()):
                 out[d] = {k: v for k, v in n.to_dict().items()
                           if k not in ("provenance", "sources")}
         return out

@@ -292,13 +292,15 @@ class TrajectorySetup:
     def render_seed(self, k: int) -> int:
         return int(np.random.default_rng([self.seed, _RENDER, k]).integers(2**31))
 
-    def navigator_config(self, detector: str | None = None) -> NavigatorConfig:
+    def navigator_config(self, detector: str | None = None, *, tuned: bool = True
+                         ) -> NavigatorConfig:
         """The navigator settings of ``detector`` in this trial: every noise figure from
         ``config.filter`` or, where it gives none, the detector's measured one
         (:meth:`lunanet.sim.scenario.FilterConfig.navigator_config`, which
         :meth:`~lunanet.sim.scenario.FilterConfig.noise_figures` explains), the matcher's
         other settings from ``config.match`` (:class:`lunanet.sim.scenario.MatchSection`)."""
-        cfg = self.config.filter.navigator_config(detector, self.world_kind, self.config.match)
+        cfg = self.config.filter.navigator_config(detector, self.world_kind, self.config.match,
+                                                  tuned=tuned)
         rp = self.recovery_params()
         return cfg if rp is None else replace(cfg, recovery=rp)
 
@@ -326,8 +328,10 @@ class _Recorder:
         self.events: list[dict] = []
         self.spurious: list = []
         self.plan: FaultPlan | None = None
-        # The bound's crater priors: the navigator's landmark error model (None: its default).
-        cfg = setup.navigator_config(detector)
+        # The bound's crater priors: the measured landmark error model (None: the constant
+        # sigma), without the filter's tuning factors: the bound is of the noise the
+        # detections have, not of what the filter assumes.
+        cfg = setup.navigator_config(detector, tuned=False)
         self.sigma_h = (None if cfg.catalog_error is None
                         else cfg.catalog_error.catalog_sigma_m(setup.world.catalog))
         self.sigma_v = cfg.ekf.feature_sigma_vertical_m
@@ -366,7 +370,7 @@ class _Recorder:
 
     def result(self) -> TrialResult:
         s = self.setup
-        cfg = s.navigator_config(self.detector)
+        cfg = s.navigator_config(self.detector, tuned=False)  # the bound: measured noise
         bound = crater_pcrb(
             s.trajectory.position,
             np.stack([p.R for p in s.poses]),
