@@ -52,6 +52,12 @@ def _floats(text: str, option: str) -> list[float]:
     return out
 
 
+def _relative(path: Path) -> str:
+    """``path`` relative to the working directory where it lies inside it (provenance)."""
+    p = path.resolve()
+    return str(p.relative_to(Path.cwd())) if p.is_relative_to(Path.cwd()) else str(p)
+
+
 def grid_point(config_dict: dict, seeds: list[int], detector: str, paths: dict,
                pixel_factor: float, landmark_factor: float) -> dict:
     """Replay the recorded trajectories with one pair of factors; the summary figures."""
@@ -143,7 +149,7 @@ def main(argv: list[str] | None = None) -> dict:
     res: dict = {"command": "python -m benchmarks.tune_filter "
                  + " ".join(sys.argv[1:] if argv is None else argv),
                  "date": date.today().isoformat(), "world": a.world, "seeds": seeds,
-                 "frames_per_trajectory": a.frames, "result": str(out), "by_detector": {}}
+                 "frames_per_trajectory": a.frames, "result": _relative(out), "by_detector": {}}
     for det in detectors:
         rows = [grid_point(base, seeds, det, paths, p, m) for m in lmk for p in pix]
         untuned = grid_point(base, seeds, det, paths, 1.0, 1.0)
