@@ -663,8 +663,12 @@ class ScenarioConfig(_Model):
         for d in self.detectors:
             n = self.filter.noise_figures(d, self.world.kind, self.match)
             if any(v.startswith(("measured", "tuned")) for v in n.sources.values()):
-                out[d] = {k: v for k, v in n.to_dict().items()
-                          if k not in ("provenance", "sources")}
+                skip = {"provenance", "sources"}
+                if n.pixel_sigma_factor == n.catalog_error_factor == 1.0:
+                    # untuned: the digest of the runs made before the tuning existed
+                    skip |= {"pixel_sigma_factor", "catalog_error_factor", "tuning_applied",
+                             "filter"}
+                out[d] = {k: v for k, v in n.to_dict().items() if k not in skip}
         return out
 
     def _dump(self) -> dict:
