@@ -3,8 +3,8 @@
 import json
 
 import pytest
-
 from benchmarks import tune_filter
+
 from lunanet.errors import ConfigError
 
 
