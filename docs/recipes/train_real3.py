@@ -38,9 +38,9 @@ def keep_off_excluded(ds):
     return sub
 
 
-def main() -> None:
+def wac_and_synthetic_sets(real_dir: str):
+    """The WAC train and validation frames and the synthetic frames of real3 (cached)."""
     cat = load_catalog()
-    real_dir = os.environ["LUNANET_REAL_DIR"]
     wac_train = build_wac_dataset("train", 1500, 8, catalog=cat, gsd_range_m=(1895.0, 3790.0),
                                   real_dir=real_dir, cache=".train/real2/wac_train.npz")
     wac_val = build_wac_dataset("val", 64, 9, catalog=cat, gsd_range_m=(1895.0, 3790.0),
@@ -48,6 +48,11 @@ def main() -> None:
     synthetic = keep_off_excluded(build_dataset(
         DatasetConfig(n_frames=800, seed=7, exclude_test_bands=False),
         cache=".train/synth_800.npz"))
+    return wac_train, wac_val, synthetic
+
+
+def main() -> None:
+    wac_train, wac_val, synthetic = wac_and_synthetic_sets(os.environ["LUNANET_REAL_DIR"])
     realworld = keep_off_excluded(build_dataset(
         DatasetConfig(n_frames=800, seed=11, world="real", dem_dir=os.environ["LUNANET_DEM_DIR"]),
         cache=".train/realworld_800.npz"))

@@ -14,7 +14,7 @@ Session 4's warm restart on the session-3 data gave 0.535-0.553. On 2 CPU cores,
 this 0.48 M-parameter network on more real-terrain data do not move the WAC figure: a wider
 network trained for much longer (a GPU run) is what is left to try.
 
-Run from the repository root:
+Run from the repository root (`LUNANET_REAL_DIR`, `LUNANET_DEM_DIR` as for `train_real3.py`):
 `STEPS=2000 OUT=.train/real5 python docs/recipes/train_real5_experiment.py`.
 """
 import os
@@ -23,38 +23,27 @@ import sys
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from train_real3 import keep_off_excluded  # noqa: E402
+from train_real3 import wac_and_synthetic_sets  # noqa: E402
 
-from lunanet.catalog import load_catalog  # noqa: E402
-from lunanet.detect.datasets import build_wac_dataset, concat_datasets  # noqa: E402
+from lunanet.detect.datasets import concat_datasets  # noqa: E402
 from lunanet.detect.train import DatasetConfig, TrainConfig, build_dataset, train  # noqa: E402
 
-STEPS = int(os.environ.get("STEPS", "6000"))
+STEPS = int(os.environ.get("STEPS", "2000"))
 CROP = int(os.environ.get("CROP", "128"))
 
 
 def main() -> None:
-    cat = load_catalog()
-    real_dir = "/work/shared/data/real"
-    dem = "/work/shared/data/real/gld100_dem"
-    wac_train = build_wac_dataset("train", 1500, 8, catalog=cat, gsd_range_m=(1895.0, 3790.0),
-                                  real_dir=real_dir, cache=".train/real2/wac_train.npz")
-    wac_val = build_wac_dataset("val", 64, 9, catalog=cat, gsd_range_m=(1895.0, 3790.0),
-                                real_dir=real_dir, cache=".train/real2/wac_val.npz")
-    synthetic = keep_off_excluded(build_dataset(
-        DatasetConfig(n_frames=800, seed=7, exclude_test_bands=False),
-        cache=".train/synth_800.npz"))
+    dem = os.environ["LUNANET_DEM_DIR"]
+    wac_train, wac_val, synthetic = wac_and_synthetic_sets(os.environ["LUNANET_REAL_DIR"])
     fine = build_dataset(DatasetConfig(n_frames=1600, seed=13, world="real", dem_dir=dem,
                                        exclude_test_bands=True),
                          cache=".train/realworld_slope_1600.npz")
-    parts = [wac_train, fine, synthetic]
-    if os.path.exists(".train/realworld_coarse_1200.npz"):
-        coarse = build_dataset(DatasetConfig(n_frames=1200, seed=17, world="real",
-                                             gsd_range_m=(1000.0, 3800.0),
-                                             sun_el_range_deg=(15.0, 45.0), dem_dir=dem,
-                                             exclude_test_bands=True),
-                               cache=".train/realworld_coarse_1200.npz")
-        parts.append(coarse)
+    coarse = build_dataset(DatasetConfig(n_frames=1200, seed=17, world="real",
+                                         gsd_range_m=(1000.0, 3800.0),
+                                         sun_el_range_deg=(15.0, 45.0), dem_dir=dem,
+                                         exclude_test_bands=True),
+                           cache=".train/realworld_coarse_1200.npz")
+    parts = [wac_train, fine, synthetic, coarse]
     print("parts", [len(p) for p in parts], flush=True)
     ds = concat_datasets(parts + [wac_val])
     val_index = np.arange(len(ds) - len(wac_val), len(ds))
