@@ -298,7 +298,8 @@ class TrajectorySetup:
         ``config.filter`` or, where it gives none, the detector's measured one
         (:meth:`lunanet.sim.scenario.FilterConfig.navigator_config`, which
         :meth:`~lunanet.sim.scenario.FilterConfig.noise_figures` explains), the matcher's
-        other settings from ``config.match`` (:class:`lunanet.sim.scenario.MatchSection`)."""
+        other settings from ``config.match`` (:class:`lunanet.sim.scenario.MatchSection`).
+        ``tuned=False``: without the filter's tuning factors (the figures the bound uses)."""
         cfg = self.config.filter.navigator_config(detector, self.world_kind, self.config.match,
                                                   tuned=tuned)
         rp = self.recovery_params()
