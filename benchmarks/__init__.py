@@ -12,3 +12,17 @@ from pathlib import Path
 
 #: Where every benchmark writes its JSON by default.
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
+
+
+def run_main(main) -> None:
+    """Run a benchmark's ``main()``; a :class:`lunanet.errors.ConfigError` (bad options or
+    input) is printed as one line on stderr with exit status 2, not as a traceback."""
+    import sys
+
+    from lunanet.errors import ConfigError
+
+    try:
+        main()
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)

@@ -15,12 +15,12 @@ from __future__ import annotations
 import argparse
 import json
 import re
-import sys
 from pathlib import Path
 
 import numpy as np
 from scipy.stats import chi2
 
+from benchmarks import run_main
 from lunanet.errors import ConfigError
 
 _TRIAL = re.compile(r"^(?P<det>[a-z]+)__b(?P<b>\d+p\d+)__s(?P<seed>\d+)\.npz$")
@@ -81,8 +81,4 @@ def main(argv: list[str] | None = None) -> list[dict]:
 
 
 if __name__ == "__main__":
-    try:
-        main()
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        sys.exit(2)
+    run_main(main)

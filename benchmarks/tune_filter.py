@@ -37,9 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks import RESULTS_DIR, run_main
 from lunanet.errors import ConfigError
-
-RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def _floats(text: str, option: str) -> list[float]:
@@ -140,7 +139,7 @@ def main(argv: list[str] | None = None) -> dict:
     pix = _floats(a.pixel_factors, "--pixel-factors")
     lmk = _floats(a.landmark_factors, "--landmark-factors")
     detectors = [d.strip() for d in a.detectors.split(",") if d.strip()]
-    out = a.out or RESULTS / f"filter_tuning_{a.world}.json"
+    out = a.out or RESULTS_DIR / f"filter_tuning_{a.world}.json"
     base = dict(frames=a.frames, world=a.world, init="perturbed")
     config = ScenarioConfig.from_dict(base)
     seeds = clear_seeds(config, a.first_seed, a.trajectories)
@@ -181,8 +180,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    try:
-        main()
-    except ConfigError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        sys.exit(2)
+    run_main(main)
