@@ -254,6 +254,11 @@ def train_cmd(
                                              "data set (.npz) to train on; repeatable."),
     real_dir: Path | None = typer.Option(None, "--real-dir", help="Folder of the real data "
                                          "set (default: $LUNANET_REAL_DIR)."),
+    device: str = typer.Option("cpu", "--device", help="cpu, cuda, cuda:N, or auto (a CUDA "
+                               "GPU when this torch sees one, else the CPU)."),
+    loader_threads: int = typer.Option(0, "--loader-threads", help="Threads drawing the "
+                                       "training batches ahead (a GPU needs several); 0 "
+                                       "draws them on the training thread."),
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
@@ -301,6 +306,7 @@ def train_cmd(
         crop_px=crop_px, augment=augment, wac_frames=wac_frames, wac_val_frames=wac_val_frames,
         extra_datasets=tuple(str(p) for p in extra_dataset),
         real_dir=None if real_dir is None else str(real_dir),
+        device=device, loader_threads=loader_threads,
     )
     try:
         result = tr.train(cfg, resume=resume, progress=not quiet, max_minutes=max_minutes)

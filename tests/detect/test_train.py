@@ -161,11 +161,65 @@ def test_train_calibrate_export_from_the_command_line(tmp_path: Path) -> None:
     assert main(["train", "--out", str(tmp_path / "ft"), "--synthetic", "--frames", "20",
                  "--steps", "1", "--width", "4", "--val-every", "1", "--threads", "1",
                  "--init-from", str(run / "best.pt"), "--warmup-steps", "1",
-                 "--pos-weight", "1.5", "--quiet"]) == 0
+                 "--pos-weight", "1.5", "--device", "auto", "--loader-threads", "2",
+                 "--quiet"]) == 0
     saved = json.loads((tmp_path / "ft" / "config.json").read_text())
     assert saved["init_from"] == str(run / "best.pt") and saved["pos_weight"] == 1.5
+    assert saved["device"] == "auto" and saved["loader_threads"] == 2
+    assert main(["train", "--out", str(tmp_path / "bad"), "--synthetic", "--steps", "1",
+                 "--device", "gpu", "--quiet"]) == 2
     weights = tmp_path / "w.pt"
     assert main(["train", "--export", str(run / "best.pt"), "--weights-out", str(weights),
                  "--quiet"]) == 0
     assert LunaNetDetector(weights).threshold == json.loads(js.read_text())["best_threshold"]
     assert main(["train", "--calibrate", str(tmp_path / "none.pt"), "--quiet"]) == 2
+
+
+def test_batches_drawn_ahead_do_not_depend_on_the_threads_and_resume_exactly(
+        tmp_path: Path) -> None:
+    one = train(_cfg(tmp_path / "one", loader_threads=1), progress=False)
+    three = train(_cfg(tmp_path / "three", loader_threads=3), progress=False)
+    cfg = _cfg(tmp_path / "part", loader_threads=2)
+    train(cfg, progress=False, stop_at_step=4)
+    resumed = train(cfg, progress=False, resume=True)
+    serial = train(_cfg(tmp_path / "serial"), progress=False)
+    w = [torch.load(r.checkpoint, weights_only=True)["model"]
+         for r in (one, three, resumed, serial)]
+    assert all(torch.equal(w[0][k], w[1][k]) and torch.equal(w[0][k], w[2][k]) for k in w[0])
+    # Drawn ahead, batch k has its own seeded generator: another stream than the serial one.
+    assert not all(torch.equal(w[0][k], w[3][k]) for k in w[0])
+
+
+def test_device_names_and_a_missing_gpu_are_refused_clearly(tmp_path: Path,
+                                                            monkeypatch) -> None:
+    from lunanet.detect.train import resolve_device
+
+    for bad in ("gpu", "cuda:x", "CUDA"):
+        with pytest.raises(ConfigError, match="cpu, cuda, cuda:N or auto"):
+            _cfg(tmp_path, device=bad)
+    with pytest.raises(ConfigError, match="loader_threads"):
+        _cfg(tmp_path, loader_threads=-1)
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    with pytest.raises(ConfigError, match="sees no CUDA GPU"):
+        train(_cfg(tmp_path / "cuda", device="cuda"), progress=False)
+    assert resolve_device("auto") == torch.device("cpu") == resolve_device("cpu")
+    auto = train(_cfg(tmp_path / "auto", device="auto"), progress=False)
+    plain = train(_cfg(tmp_path / "plain"), progress=False)
+    wa = torch.load(auto.checkpoint, weights_only=True)["model"]
+    wp = torch.load(plain.checkpoint, weights_only=True)["model"]
+    assert all(torch.equal(wa[k], wp[k]) for k in wa)
+
+
+def test_device_is_not_identity_and_old_checkpoints_resume(tmp_path: Path) -> None:
+    cfg = _cfg(tmp_path / "r")
+    train(cfg, progress=False, stop_at_step=3)
+    # A checkpoint written before `device` and `loader_threads` existed resumes as their defaults.
+    ck_path = Path(cfg.out_dir, "checkpoint.pt")
+    ck = torch.load(ck_path, weights_only=True)
+    for k in ("device", "loader_threads"):
+        del ck["train_config"][k]
+    torch.save(ck, ck_path)
+    r = train(_cfg(tmp_path / "r", device="auto"), progress=False, resume=True)
+    assert r.finished
+    with pytest.raises(ConfigError, match="loader_threads"):
+        train(_cfg(tmp_path / "r", loader_threads=2, steps=8), progress=False, resume=True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from dataclasses import asdict
 
 import numpy as np
@@ -12,6 +13,7 @@ import pytest
 pytest.importorskip("torch")
 
 from lunanet.detect import datasets as tr  # noqa: E402
+from lunanet.errors import ConfigError  # noqa: E402
 
 
 def test_synthetic_key_is_the_key_from_before_the_world_switch():
@@ -68,3 +70,41 @@ def test_synthetic_training_frames_keep_off_the_excluded_bands() -> None:
     old = sample_training_specs(200, 5, region="train", camera=cam)
     assert any(touches_lon_bands(s.lat_deg, s.lon_deg, footprint_margin_deg(cam, s.alt_km),
                                  TRAIN_EXCLUDED_LON_DEG) for s in old)
+
+
+def test_rendering_in_several_processes_gives_the_same_frames(tmp_path):
+    cfg = tr.DatasetConfig(n_frames=5, seed=3, exclude_test_bands=True)
+    one = tr.build_dataset(cfg, progress=False)
+    two = tr.build_dataset(cfg, progress=False, n_jobs=2)
+    np.testing.assert_array_equal(one.images, two.images)
+    np.testing.assert_array_equal(one.masks, two.masks)
+    np.testing.assert_array_equal(one.truth, two.truth)
+    np.testing.assert_array_equal(one.offsets, two.offsets)
+    assert one.meta == two.meta
+    with pytest.raises(ConfigError, match="n_jobs"):
+        tr.build_dataset(cfg, progress=False, n_jobs=0)
+
+
+def test_chunks_keep_order_and_cover_everything():
+    from lunanet.detect.datasets import _chunks
+
+    items = list(range(23))
+    for n in (1, 2, 5, 40):
+        parts = _chunks(items, n)
+        assert [x for p in parts for x in p] == items and all(parts)
+        assert len(parts) <= 4 * n
+    assert _chunks([], 3) == []
+
+
+@pytest.mark.skipif(not os.environ.get("LUNANET_REAL_DIR"), reason="needs the WAC mosaic")
+def test_wac_frames_cut_in_several_processes_are_the_same():
+    from lunanet.catalog import load_catalog
+    from lunanet.detect.datasets import build_wac_dataset
+
+    cat = load_catalog()
+    one = build_wac_dataset("val", 6, 4, catalog=cat, progress=False)
+    two = build_wac_dataset("val", 6, 4, catalog=cat, progress=False, n_jobs=2)
+    np.testing.assert_array_equal(one.images, two.images)
+    np.testing.assert_array_equal(one.masks, two.masks)
+    np.testing.assert_array_equal(one.truth, two.truth)
+    assert one.meta == two.meta

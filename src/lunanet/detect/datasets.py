@@ -188,6 +188,7 @@ def build_dataset(
     camera: Camera | None = None,
     cache: str | os.PathLike | None = None,
     progress: bool = True,
+    n_jobs: int = 1,
 ) -> RimDataset:
     """Render the training data set, or read it from ``cache`` when made with this config.
 
@@ -198,10 +199,12 @@ def build_dataset(
     first ``n_frames`` that see only covered DEM ground
     (:func:`lunanet.coverage.frame_covered`) and keep their footprint off
     ``TRAIN_EXCLUDED_LON_DEG`` are kept, in order.
+
+    ``n_jobs`` > 1 renders in that many processes (:func:`render_in_parallel`): the same
+    frames, bit for bit (each frame is seeded by its specification).
     """
     from tqdm.auto import tqdm
 
-    from lunanet.render import Sun, render_frame
     from lunanet.world import make_world
 
     if cache is not None and Path(cache).is_file():
@@ -216,19 +219,12 @@ def build_dataset(
                                       sun_elevation_deg=config.sun_el_range_deg)
     else:
         specs = _covered_specs(config, cam, world)
-    kwargs: dict[str, Any] = {}
-    if config.mask_width_px is not None:
-        kwargs["mask_width_px"] = config.mask_width_px
-    images = np.empty((len(specs), cam.height, cam.width), np.uint8)
-    masks = np.empty_like(images)
-    truths, cids = [], []
-    for i, spec in enumerate(tqdm(specs, desc="rendering", disable=not progress)):
-        frame = render_frame(spec.pose, cam, Sun(spec.sun_elevation_deg, spec.sun_azimuth_deg),
-                             config.brightness, spec.render_seed, world=world, **kwargs)
-        images[i] = frame.image
-        masks[i] = frame.mask
-        truths.append(np.asarray(frame.truth.ellipses, dtype=float).reshape(-1, 5))
-        cids.append(np.asarray(frame.truth.catalog_id, dtype=np.int64).reshape(-1))
+    frames = render_in_parallel(
+        _render_specs, [(config, cam, chunk) for chunk in _chunks(specs, n_jobs)], n_jobs,
+        first=lambda: _render_specs(config, cam, specs, world=world,
+                                    bar=tqdm(desc="rendering", total=len(specs),
+                                             disable=not progress)))
+    images, masks, truths, cids = frames
     counts = np.array([len(t) for t in truths])
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     meta = {
@@ -244,6 +240,59 @@ def build_dataset(
     if cache is not None:
         ds.save(cache)
     return ds
+
+
+def _chunks(items: list, n_jobs: int) -> list[list]:
+    """``items`` in at most ``4 n_jobs`` consecutive pieces (order kept)."""
+    k = max(1, min(len(items), 4 * int(n_jobs)))
+    bounds = np.linspace(0, len(items), k + 1).round().astype(int)
+    return [items[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+
+
+def render_in_parallel(fn: Any, chunks: list[tuple], n_jobs: int, *, first: Any) -> tuple:
+    """``fn(*chunk)`` for every chunk in ``n_jobs`` processes, results joined in order.
+
+    Each call returns ``(images, masks, truths, cids)``; the joined tuple has the images and
+    masks stacked and the per-frame truth lists concatenated. ``n_jobs`` = 1 runs ``first()``
+    in this process instead (with its progress bar and already opened world).
+    """
+    if int(n_jobs) != n_jobs or n_jobs < 1:
+        raise ConfigError(f"n_jobs must be a whole number >= 1; got {n_jobs}")
+    if n_jobs == 1 or len(chunks) <= 1:
+        return first()
+    from joblib import Parallel, delayed
+
+    parts = Parallel(n_jobs=int(n_jobs), backend="loky")(delayed(fn)(*c) for c in chunks)
+    return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
+            [t for p in parts for t in p[2]], [c for p in parts for c in p[3]])
+
+
+def _render_specs(config: DatasetConfig, cam: Camera, specs: list[FrameSpec], *,
+                  world: Any = None, bar: Any = None) -> tuple:
+    """Frames, masks and truth of ``specs`` (the world is opened here when not given)."""
+    from lunanet.render import Sun, render_frame
+    from lunanet.world import make_world
+
+    if world is None:
+        world = make_world(config.world, seed=config.world_seed, dem_dir=config.dem_dir)
+    kwargs: dict[str, Any] = {}
+    if config.mask_width_px is not None:
+        kwargs["mask_width_px"] = config.mask_width_px
+    images = np.empty((len(specs), cam.height, cam.width), np.uint8)
+    masks = np.empty_like(images)
+    truths, cids = [], []
+    for i, spec in enumerate(specs):
+        frame = render_frame(spec.pose, cam, Sun(spec.sun_elevation_deg, spec.sun_azimuth_deg),
+                             config.brightness, spec.render_seed, world=world, **kwargs)
+        images[i] = frame.image
+        masks[i] = frame.mask
+        truths.append(np.asarray(frame.truth.ellipses, dtype=float).reshape(-1, 5))
+        cids.append(np.asarray(frame.truth.catalog_id, dtype=np.int64).reshape(-1))
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return images, masks, truths, cids
 
 
 def _covered_specs(config: DatasetConfig, cam: Camera, world: Any) -> list[FrameSpec]:
@@ -369,6 +418,7 @@ def build_wac_dataset(
     real_dir: str | os.PathLike | None = None,
     cache: str | os.PathLike | None = None,
     progress: bool = True,
+    n_jobs: int = 1,
 ) -> RimDataset:
     """Random orthographic WAC frames of a region with catalog ring masks.
 
@@ -391,10 +441,12 @@ def build_wac_dataset(
         Folder of the real data set (:func:`lunanet.render.imagery.find_real_dir`).
     cache : path, optional
         ``.npz`` to read when it was made with the same settings, else to write.
+    n_jobs : int
+        Processes cutting the frames (the same frames whatever the number).
     """
     from tqdm.auto import tqdm
 
-    from lunanet.render.imagery import WAC_GSD_M, sample_wac_centres, wac_frame
+    from lunanet.render.imagery import WAC_GSD_M, sample_wac_centres
 
     gsd_range = tuple(gsd_range_m) if gsd_range_m is not None else (WAC_GSD_M, 2 * WAC_GSD_M)
     settings: dict[str, Any] = {
@@ -408,18 +460,14 @@ def build_wac_dataset(
             return ds
     centres = sample_wac_centres(split, int(n_frames), int(seed), gsd_range_m=gsd_range,
                                  size_px=size_px)
-    images = np.empty((len(centres), size_px, size_px), np.uint8)
-    masks = np.empty_like(images)
-    truths, cids, names = [], [], []
-    for i, (lat, lon, gsd) in enumerate(tqdm(centres, desc=f"WAC {split}", disable=not progress)):
-        fr = wac_frame(split, lat, lon, catalog=catalog, gsd_m=gsd, size_px=size_px,
-                       real_dir=real_dir)
-        images[i] = fr.image
-        big = fr.truth[:, 2] >= mask_min_radius_px
-        masks[i] = fr.grid.ring_mask(fr.truth[big], width_px=mask_width_px)
-        truths.append(fr.truth)
-        cids.append(fr.catalog_id)
-        names.append(fr.name)
+    centres = [tuple(c) for c in centres]
+    opts = (split, catalog, size_px, mask_width_px, mask_min_radius_px, real_dir)
+    images, masks, truths, cids = render_in_parallel(
+        _cut_wac, [(opts, chunk) for chunk in _chunks(centres, n_jobs)], n_jobs,
+        first=lambda: _cut_wac(opts, centres, bar=tqdm(desc=f"WAC {split}", total=len(centres),
+                                                       disable=not progress)))
+    names = [t[1] for t in truths]
+    truths = [t[0] for t in truths]
     offsets = np.concatenate([[0], np.cumsum([len(t) for t in truths])]).astype(np.int64)
     meta = {"settings": settings, "source": "wac", "names": names}
     ds = RimDataset(images, masks, np.concatenate(truths).reshape(-1, 5),
@@ -427,6 +475,29 @@ def build_wac_dataset(
     if cache is not None:
         ds.save(cache)
     return ds
+
+
+def _cut_wac(opts: tuple, centres: list[tuple], *, bar: Any = None) -> tuple:
+    """WAC frames at ``centres``; the truth entries are ``(ellipses, frame name)`` pairs."""
+    from lunanet.render.imagery import wac_frame
+
+    split, catalog, size_px, mask_width_px, mask_min_radius_px, real_dir = opts
+    images = np.empty((len(centres), size_px, size_px), np.uint8)
+    masks = np.empty_like(images)
+    truths, cids = [], []
+    for i, (lat, lon, gsd) in enumerate(centres):
+        fr = wac_frame(split, lat, lon, catalog=catalog, gsd_m=gsd, size_px=size_px,
+                       real_dir=real_dir)
+        images[i] = fr.image
+        big = fr.truth[:, 2] >= mask_min_radius_px
+        masks[i] = fr.grid.ring_mask(fr.truth[big], width_px=mask_width_px)
+        truths.append((fr.truth, fr.name))
+        cids.append(fr.catalog_id)
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return images, masks, truths, cids
 
 
 def concat_datasets(parts: list[RimDataset]) -> RimDataset:

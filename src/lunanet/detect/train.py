@@ -273,6 +273,19 @@ class TrainConfig:
         renders) to train on.
     real_dir : str or None
         Folder of the real data set (:func:`lunanet.render.imagery.find_real_dir`).
+    device : str
+        Where the network trains: ``"cpu"``, ``"cuda"`` / ``"cuda:N"`` (an NVIDIA GPU; refused
+        when this torch build sees none) or ``"auto"`` (CUDA when available, else CPU).
+        Checkpoints hold CPU tensors either way, so a GPU run's weights load and resume on the
+        CPU. Not part of a run's identity: a run may resume on another device (on CUDA the
+        resumed run is not bit for bit the uninterrupted one: cuDNN kernels and the CUDA
+        dropout generator are not the CPU's).
+    loader_threads : int
+        0: the training crops of each step are drawn on the training thread from one seeded
+        stream (the CPU recipes' behaviour). N >= 1: N threads draw the batches ahead of the
+        optimiser, batch ``k`` from its own generator seeded by ``(seed, k)``, so the batches
+        are the same whatever the thread timing, and a resumed run draws the uninterrupted
+        one's; for a GPU, which one thread cannot feed.
     """
 
     out_dir: str = ".train/run"
@@ -302,6 +315,8 @@ class TrainConfig:
     wac_gsd_range_m: tuple[float, float] = (1895.0, 3790.0)
     extra_datasets: tuple[str, ...] = ()
     real_dir: str | None = None
+    device: str = "cpu"
+    loader_threads: int = 0
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "crop_px", "val_every", "val_frames", "threads"):
@@ -314,6 +329,10 @@ class TrainConfig:
             raise ConfigError(f"val_fraction must be in (0, 1); got {self.val_fraction}")
         if not (self.lr > 0 and 0 <= self.lr_min <= self.lr):
             raise ConfigError(f"need lr > 0 and 0 <= lr_min <= lr; got {self.lr}, {self.lr_min}")
+        if int(self.loader_threads) != self.loader_threads or not 0 <= self.loader_threads <= 64:
+            raise ConfigError(
+                f"loader_threads must be a whole number in 0..64; got {self.loader_threads}")
+        _check_device_name(self.device)
         UNetConfig(width=self.width, dropout=self.dropout, batchnorm=self.batchnorm)
 
     def to_dict(self) -> dict[str, Any]:
@@ -359,6 +378,80 @@ def _lr_at(cfg: TrainConfig, step: int) -> float:
         return cfg.lr * (step + 1) / cfg.warmup_steps
     frac = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
     return cfg.lr_min + 0.5 * (cfg.lr - cfg.lr_min) * (1 + math.cos(math.pi * min(frac, 1.0)))
+
+
+#: Fields added after runs were made: a checkpoint without them was made with these values.
+_LATER_FIELDS: dict[str, Any] = {"device": "cpu", "loader_threads": 0}
+#: Fields that do not change what a run computes (left out of the resume check).
+_NOT_IDENTITY = ("steps", "device")
+
+
+def _check_device_name(name: str) -> None:
+    ok = name in ("cpu", "cuda", "auto") or (
+        name.startswith("cuda:") and name[5:].isdigit())
+    if not ok:
+        raise ConfigError(f"device must be cpu, cuda, cuda:N or auto; got {name!r}")
+
+
+def resolve_device(name: str) -> torch.device:
+    """The torch device of a :class:`TrainConfig` ``device`` name.
+
+    Raises
+    ------
+    ConfigError
+        A CUDA device was asked for and this torch build sees none (or not that one).
+    """
+    _check_device_name(name)
+    if name == "cpu":
+        return torch.device("cpu")
+    available = torch.cuda.is_available()
+    if name == "auto":
+        return torch.device("cuda" if available else "cpu")
+    if not available:
+        raise ConfigError(
+            f"device {name!r}: this torch build ({torch.__version__}) sees no CUDA GPU; "
+            "use --device cpu, or --device auto to take a GPU only when there is one")
+    index = int(name[5:]) if ":" in name else 0
+    if index >= torch.cuda.device_count():
+        raise ConfigError(f"device {name!r}: only {torch.cuda.device_count()} CUDA device(s)")
+    return torch.device(name)
+
+
+def _step_batch(ds: RimDataset, index: np.ndarray, cfg: TrainConfig,
+                step: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The batch of ``step`` when batches are drawn ahead (``loader_threads`` >= 1)."""
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 3, int(step)]))
+    return _sample_batch(ds, index, rng, cfg.batch_size, cfg.crop_px, augment=cfg.augment)
+
+
+class _BatchesAhead:
+    """Batches of steps ``start, start + 1, ...`` drawn by a thread pool, kept in order."""
+
+    def __init__(self, ds: RimDataset, index: np.ndarray, cfg: TrainConfig, start: int) -> None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        self._pool = ThreadPoolExecutor(max_workers=cfg.loader_threads,
+                                        thread_name_prefix="lunanet-batches")
+        self._args = (ds, index, cfg)
+        self._depth = 2 * cfg.loader_threads
+        self._next = start
+        self._queue: list = []
+        self._fill(cfg.steps)
+
+    def _fill(self, steps: int) -> None:
+        while len(self._queue) < self._depth and self._next < steps:
+            self._queue.append(self._pool.submit(_step_batch, *self._args, self._next))
+            self._next += 1
+
+    def take(self, steps: int) -> tuple[torch.Tensor, torch.Tensor]:
+        batch = self._queue.pop(0).result()
+        self._fill(steps)
+        return batch
+
+    def close(self) -> None:
+        for f in self._queue:
+            f.cancel()
+        self._pool.shutdown(wait=True)
 
 
 def _atomic_torch_save(obj: Any, path: Path) -> None:
@@ -500,9 +593,13 @@ def train(
             train_idx = np.setdiff1d(np.arange(len(ds)), val_idx)
         val_idx = val_idx[: cfg.val_frames]
 
+        device = resolve_device(cfg.device)
+        if device.type == "cuda":  # TF32 convolutions: the usual speed-up, ample for a U-Net
+            torch.backends.cudnn.benchmark = True
+            torch.backends.cudnn.allow_tf32 = True
+            torch.backends.cuda.matmul.allow_tf32 = True
         torch.manual_seed(cfg.seed)
         model = UNet(UNetConfig(width=cfg.width, dropout=cfg.dropout, batchnorm=cfg.batchnorm))
-        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
         rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 2]))
         step, elapsed, best_f1 = 0, 0.0, -1.0
         if cfg.init_from is not None and not resume:
@@ -513,13 +610,17 @@ def train(
                     f"the one configured here {model.config.to_dict()}"
                 )
             model.load_state_dict(init["model"])
+        model.to(device)
+        # After the move: Adam keeps its state on the parameters' device.
+        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
         if resume:
             if not ck_path.is_file():
                 raise DataNotFoundError(f"nothing to resume: no checkpoint at {ck_path}")
             ck = _load_checkpoint(ck_path)
-            saved = {k: v for k, v in ck["train_config"].items() if k != "steps"}
+            saved = {**_LATER_FIELDS, **ck["train_config"]}
+            saved = {k: v for k, v in saved.items() if k not in _NOT_IDENTITY}
             now = {k: v for k, v in json.loads(json.dumps(cfg.to_dict())).items()
-                   if k != "steps"}
+                   if k not in _NOT_IDENTITY}
             if saved != now:
                 diff = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
                 raise ConfigError(
@@ -532,13 +633,17 @@ def train(
             best_f1 = float(ck.get("best_val_f1", -1.0))
             rng.bit_generator.state = json.loads(ck["numpy_rng"])
             torch.set_rng_state(ck["torch_rng"])
+            if device.type == "cuda" and "cuda_rng" in ck:
+                torch.cuda.set_rng_state(ck["cuda_rng"], device)
         else:
             log_path.unlink(missing_ok=True)
         atomic_write_text(out / "config.json", json.dumps(cfg.to_dict(), indent=2) + "\n")
 
         def save(path: Path, *, final: bool = False) -> None:
+            extra = {"cuda_rng": torch.cuda.get_rng_state(device)} if device.type == "cuda" else {}
             _atomic_torch_save({
-                "model": model.state_dict(),
+                **extra,
+                "model": {k: v.detach().cpu() for k, v in model.state_dict().items()},
                 "optimizer": opt.state_dict(),
                 "step": step,
                 "elapsed_s": elapsed,
@@ -556,45 +661,54 @@ def train(
         t_last = t_ck = time.perf_counter()
         loss_acc, n_acc, last_loss = 0.0, 0, float("nan")
         bar = tqdm(total=cfg.steps, initial=step, desc="training", disable=not progress)
-        while step < cfg.steps:
-            for g in opt.param_groups:
-                g["lr"] = _lr_at(cfg, step)
-            x, y = _sample_batch(ds, train_idx, rng, cfg.batch_size, cfg.crop_px,
-                                 augment=cfg.augment)
-            opt.zero_grad(set_to_none=True)
-            loss = rim_loss(model(x), y, pos_weight=cfg.pos_weight, dice_weight=cfg.dice_weight)
-            if not torch.isfinite(loss):
-                raise ModelError(f"training diverged at step {step} (loss {loss.item()})")
-            loss.backward()
-            opt.step()
-            step += 1
-            now_t = time.perf_counter()
-            elapsed += now_t - t_last
-            t_last = now_t
-            loss_acc += float(loss.item())
-            n_acc += 1
-            bar.update(1)
-            if step % cfg.val_every == 0 or step == cfg.steps:
-                last_loss = loss_acc / max(n_acc, 1)
-                row = _validate(model, ds, val_idx, cfg)
-                model.train()
-                f1 = row["val_f1_best"]
-                row.update({"step": step, "train_loss": last_loss, "lr": _lr_at(cfg, step - 1),
-                            "elapsed_s": elapsed, "s_per_step": elapsed / max(step, 1)})
-                _append_log(log_path, row)
-                bar.set_postfix(loss=f"{last_loss:.3f}", val_f1=f"{f1:.3f}")
-                loss_acc, n_acc = 0.0, 0
-                t_last = time.perf_counter()  # validation time is not training time
-                if math.isfinite(f1) and f1 > best_f1:
-                    best_f1 = f1
-                    save(best_path)
-            if time.perf_counter() - t_ck >= cfg.checkpoint_every_s:
-                save(ck_path)
-                t_ck = time.perf_counter()
-            if max_minutes is not None and time.perf_counter() - t_run > 60 * max_minutes:
-                break
-            if stop_at_step is not None and step >= stop_at_step:
-                break
+        ahead = _BatchesAhead(ds, train_idx, cfg, step) if cfg.loader_threads else None
+        try:
+            while step < cfg.steps:
+                for g in opt.param_groups:
+                    g["lr"] = _lr_at(cfg, step)
+                if ahead is not None:
+                    x, y = ahead.take(cfg.steps)
+                else:
+                    x, y = _sample_batch(ds, train_idx, rng, cfg.batch_size, cfg.crop_px,
+                                         augment=cfg.augment)
+                x, y = x.to(device, non_blocking=True), y.to(device, non_blocking=True)
+                opt.zero_grad(set_to_none=True)
+                loss = rim_loss(model(x), y, pos_weight=cfg.pos_weight, dice_weight=cfg.dice_weight)
+                if not torch.isfinite(loss):
+                    raise ModelError(f"training diverged at step {step} (loss {loss.item()})")
+                loss.backward()
+                opt.step()
+                step += 1
+                now_t = time.perf_counter()
+                elapsed += now_t - t_last
+                t_last = now_t
+                loss_acc += float(loss.item())
+                n_acc += 1
+                bar.update(1)
+                if step % cfg.val_every == 0 or step == cfg.steps:
+                    last_loss = loss_acc / max(n_acc, 1)
+                    row = _validate(model, ds, val_idx, cfg)
+                    model.train()
+                    f1 = row["val_f1_best"]
+                    row.update({"step": step, "train_loss": last_loss, "lr": _lr_at(cfg, step - 1),
+                                "elapsed_s": elapsed, "s_per_step": elapsed / max(step, 1)})
+                    _append_log(log_path, row)
+                    bar.set_postfix(loss=f"{last_loss:.3f}", val_f1=f"{f1:.3f}")
+                    loss_acc, n_acc = 0.0, 0
+                    t_last = time.perf_counter()  # validation time is not training time
+                    if math.isfinite(f1) and f1 > best_f1:
+                        best_f1 = f1
+                        save(best_path)
+                if time.perf_counter() - t_ck >= cfg.checkpoint_every_s:
+                    save(ck_path)
+                    t_ck = time.perf_counter()
+                if max_minutes is not None and time.perf_counter() - t_run > 60 * max_minutes:
+                    break
+                if stop_at_step is not None and step >= stop_at_step:
+                    break
+        finally:
+            if ahead is not None:
+                ahead.close()
         bar.close()
         done = step >= cfg.steps
         save(ck_path, final=done)
@@ -633,17 +747,18 @@ def _validate(model: UNet, ds: RimDataset, val_idx: np.ndarray, cfg: TrainConfig
     model.eval()
     losses, probs = [], []
     m = model.config.multiple
+    dev = next(model.parameters()).device
     with torch.inference_mode():
         for i in val_idx:
             if ds.images.shape[1] % m or ds.images.shape[2] % m:
                 probs.append(model.predict_proba(ds.images[i] / np.float32(255.0)))
                 continue
-            x = torch.from_numpy(ds.images[i] / np.float32(255.0))[None, None]
-            y = torch.from_numpy(ds.masks[i].astype(np.float32))[None, None]
+            x = torch.from_numpy(ds.images[i] / np.float32(255.0))[None, None].to(dev)
+            y = torch.from_numpy(ds.masks[i].astype(np.float32))[None, None].to(dev)
             logits = model(x)
             losses.append(float(rim_loss(logits, y, pos_weight=cfg.pos_weight,
                                          dice_weight=cfg.dice_weight)))
-            probs.append(torch.sigmoid(logits)[0, 0].numpy().copy())
+            probs.append(torch.sigmoid(logits)[0, 0].float().cpu().numpy().copy())
     table = _scores_at(probs, ds, val_idx, (0.5, 0.7, 0.9), PostprocessConfig())
     on_rim = np.concatenate([p[ds.masks[i] > 0] for p, i in zip(probs, val_idx, strict=True)])
     row: dict[str, Any] = {"val_loss": float(np.mean(losses)) if losses else float("nan")}

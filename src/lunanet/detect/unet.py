@@ -154,9 +154,10 @@ class UNet(nn.Module):
         try:
             padded, (h, w) = pad_to_multiple(np.asarray(image, dtype=np.float32),
                                              self.config.multiple)
-            t = torch.from_numpy(padded)[None, None]
+            dev = next(self.parameters()).device
+            t = torch.from_numpy(padded)[None, None].to(dev)
             p = torch.sigmoid(self(t))[0, 0, :h, :w]
-            return p.numpy().astype(np.float32, copy=True)
+            return p.float().cpu().numpy().astype(np.float32, copy=True)
         finally:
             self.train(was_training)
 

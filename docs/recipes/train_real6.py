@@ -1,0 +1,58 @@
+"""Experiment `real6` (session 7): a long fine-tune of the shipped real3 weights on the CPU.
+
+What is new against `real5` (session 6, 1,000 steps): length and the WAC share. Session 6
+stopped real5 after 1,000 steps, when a 5e-4 fine-tune is still in its early dip; real6 runs a
+cosine schedule over 14,000 steps (4x real3's 3,500), which the idle 2-core machine does in
+about 80 minutes (0.24 s per 128 px batch of 8, measured), and samples the WAC train frames
+twice as often as one data set of the mix (they are listed twice), so that real imagery is
+about half of the crops as in real3.
+
+Data (none of it sees 75-105 E or 150-180 E): the 1,500 WAC train-region frames (x2) and 698
+synthetic frames of `train_real3.py`; the 1,600 slope-albedo real-terrain renders at 150-1,000
+m/px (seed 13) and 1,200 at 1,000-3,800 m/px (seed 17) of `train_real5_experiment.py`.
+Validation (best checkpoint, then threshold): the 64 WAC validation-region frames. The WAC test
+strip and the NAC test images are not read.
+
+Run from the repository root (`LUNANET_REAL_DIR`, `LUNANET_DEM_DIR` as for `train_real3.py`):
+`STEPS=14000 OUT=.train/real6 python docs/recipes/train_real6.py [--resume]`.
+"""
+
+import os
+import sys
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from train_real3 import wac_and_synthetic_sets  # noqa: E402
+
+from lunanet.detect.datasets import concat_datasets  # noqa: E402
+from lunanet.detect.train import DatasetConfig, TrainConfig, build_dataset, train  # noqa: E402
+
+STEPS = int(os.environ.get("STEPS", "14000"))
+
+
+def main() -> None:
+    dem = os.environ["LUNANET_DEM_DIR"]
+    wac_train, wac_val, synthetic = wac_and_synthetic_sets(os.environ["LUNANET_REAL_DIR"])
+    fine = build_dataset(DatasetConfig(n_frames=1600, seed=13, world="real", dem_dir=dem,
+                                       exclude_test_bands=True),
+                         cache=".train/realworld_slope_1600.npz")
+    coarse = build_dataset(DatasetConfig(n_frames=1200, seed=17, world="real",
+                                         gsd_range_m=(1000.0, 3800.0),
+                                         sun_el_range_deg=(15.0, 45.0), dem_dir=dem,
+                                         exclude_test_bands=True),
+                           cache=".train/realworld_coarse_1200.npz")
+    parts = [wac_train, wac_train, fine, synthetic, coarse]
+    print("parts", [len(p) for p in parts], flush=True)
+    ds = concat_datasets(parts + [wac_val])
+    val_index = np.arange(len(ds) - len(wac_val), len(ds))
+    cfg = TrainConfig(out_dir=os.environ.get("OUT", ".train/real6"), steps=STEPS, batch_size=8,
+                      crop_px=128, lr=5e-4, lr_min=1e-5, warmup_steps=200, val_every=1000,
+                      val_frames=64, threads=2, seed=6, augment=True, checkpoint_every_s=120.0,
+                      init_from=".train/real3/best.pt")
+    print(train(cfg, dataset=ds, val_index=val_index, resume="--resume" in sys.argv,
+                progress=False).to_dict())
+
+
+if __name__ == "__main__":
+    main()
