@@ -18,7 +18,7 @@ and give the machine back. What it does:
 
 None of the frames sees the WAC test strip (80-100 E), 75-105 E or 150-180 E; nothing is chosen
 on a test image. Back on the CPU: score each `w<W>.pt` on the WAC validation region with
-`python benchmarks/eval_real.py --sets wac-val --lunanet-weights PATH` and time it with `lunanet
+`python benchmarks/eval_real.py --sets wac-val --weights PATH` and time it with `lunanet
 bench` (<= 50 ms per 256x256 frame); ship only a network that beats the shipped one there.
 
 Device call (about 8 minutes; the device has torch, numpy, OpenCV, scikit-image, joblib, but not

@@ -6,6 +6,7 @@ import hashlib
 import json
 import os
 from dataclasses import asdict
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -72,6 +73,20 @@ def test_synthetic_training_frames_keep_off_the_excluded_bands() -> None:
                                  TRAIN_EXCLUDED_LON_DEG) for s in old)
 
 
+def _loky_children() -> list[int]:
+    found = []
+    for d in Path("/proc").iterdir():
+        try:
+            fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+            cmd = (d / "cmdline").read_bytes()
+        except (OSError, IndexError):
+            continue
+        if int(fields[1]) == os.getpid() and fields[0] not in "ZX" and b"popen_loky" in cmd:
+            found.append(int(d.name))
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
 def test_rendering_in_several_processes_gives_the_same_frames(tmp_path):
     cfg = tr.DatasetConfig(n_frames=5, seed=3, exclude_test_bands=True)
     one = tr.build_dataset(cfg, progress=False)
@@ -81,6 +96,7 @@ def test_rendering_in_several_processes_gives_the_same_frames(tmp_path):
     np.testing.assert_array_equal(one.truth, two.truth)
     np.testing.assert_array_equal(one.offsets, two.offsets)
     assert one.meta == two.meta
+    assert _loky_children() == []  # the workers went with the call
     with pytest.raises(ConfigError, match="n_jobs"):
         tr.build_dataset(cfg, progress=False, n_jobs=0)
 

@@ -260,9 +260,16 @@ def render_in_parallel(fn: Any, chunks: list[tuple], n_jobs: int, *, first: Any)
         raise ConfigError(f"n_jobs must be a whole number >= 1; got {n_jobs}")
     if n_jobs == 1 or len(chunks) <= 1:
         return first()
-    from joblib import Parallel, delayed
+    from joblib.externals.loky import ProcessPoolExecutor
 
-    parts = Parallel(n_jobs=int(n_jobs), backend="loky")(delayed(fn)(*c) for c in chunks)
+    # An executor owned by this call (not joblib's reusable one): no worker outlives it.
+    executor = ProcessPoolExecutor(max_workers=int(n_jobs))
+    ok = False
+    try:
+        parts = list(executor.map(fn, *zip(*chunks, strict=True)))
+        ok = True
+    finally:
+        executor.shutdown(wait=True, kill_workers=not ok)
     return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
             [t for p in parts for t in p[2]], [c for p in parts for c in p[3]])
 
