@@ -50,6 +50,25 @@ def _frames(a: argparse.Namespace) -> dict[str, list[tuple[np.ndarray, np.ndarra
     return sets
 
 
+def detect_sets(det: LunaNetDetector, sets: dict) -> dict[str, list]:
+    """Per set, per frame: the detections of every level of ``det``, the truth and the shape."""
+    return {name: [(dict(det.detect_levels(img)), truth, cid, img.shape[:2])
+                   for img, truth, cid in items] for name, items in sets.items()}
+
+
+def score_setting(recs: list, scales: tuple[float, ...], rmax: float, cfg) -> dict:
+    """Scores of one set when the levels ``scales`` are merged with radius ``rmax``."""
+    ms = []
+    for lv, truth, cid, shape in recs:
+        found = merge_scales([(s, lv[s]) for s in scales if s in lv],
+                             max_radius_px=rmax, center_px=cfg.merge_center_px,
+                             center_frac=cfg.merge_center_frac,
+                             radius_frac=cfg.merge_radius_frac)
+        ms.append(match_detections(found, truth, cid, shape))
+    s = aggregate_matches(ms)
+    return {**s.to_dict(), "recall_by_radius_px": recall_by_radius(ms)}
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--real-dir", default=None)
@@ -60,26 +79,16 @@ def main(argv: list[str] | None = None) -> None:
     a = ap.parse_args(argv)
     det = LunaNetDetector(scales=LEVELS)
     cfg = det.postprocess
-    levels = {}
-    for name, items in _frames(a).items():
-        levels[name] = [(dict(det.detect_levels(img)), truth, cid, img.shape[:2])
-                        for img, truth, cid in items]
-        print(f"{name}: {len(items)} frames", flush=True)
+    levels = detect_sets(det, _frames(a))
+    for name, recs in levels.items():
+        print(f"{name}: {len(recs)} frames", flush=True)
     rows = []
     for scales, rmax in itertools.product(CANDIDATES, MAX_RADII):
         if len(scales) == 1 and rmax != MAX_RADII[0]:
             continue  # the merge rule does nothing with one level
-        row = {"scales": list(scales), "scale_max_radius_px": rmax, "sets": {}}
-        for name, recs in levels.items():
-            ms = []
-            for lv, truth, cid, shape in recs:
-                found = merge_scales([(s, lv[s]) for s in scales if s in lv],
-                                     max_radius_px=rmax, center_px=cfg.merge_center_px,
-                                     center_frac=cfg.merge_center_frac,
-                                     radius_frac=cfg.merge_radius_frac)
-                ms.append(match_detections(found, truth, cid, shape))
-            s = aggregate_matches(ms)
-            row["sets"][name] = {**s.to_dict(), "recall_by_radius_px": recall_by_radius(ms)}
+        row = {"scales": list(scales), "scale_max_radius_px": rmax,
+               "sets": {name: score_setting(recs, scales, rmax, cfg)
+                        for name, recs in levels.items()}}
         row["mean_f1"] = float(np.mean([v["f1"] for v in row["sets"].values()]))
         rows.append(row)
     rows.sort(key=lambda r: -r["mean_f1"])
