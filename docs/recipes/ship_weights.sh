@@ -1,0 +1,72 @@
+#!/usr/bin/env bash
+# Ship new LunaNet weights and re-measure everything that depends on them (session 7).
+#
+#   CKPT=.train/real6/best.pt TAG=real6 bash docs/recipes/ship_weights.sh [STAGE ...]
+#
+# Run from the repository root with the real data (LUNANET_REAL_DIR, LUNANET_DEM_DIR). Stages,
+# in order (all by default; name some to redo only those):
+#   choose   candidate against the shipped file on validation data only (benchmarks/compare_weights);
+#            stops here unless the candidate's mean pyramid F1 is higher (SHIP=force to override)
+#   export   lunanet train --export (package weights + .sha256.json; threshold of calibration.json)
+#   noise    measured_noise.json of LunaNet, both worlds (training-region frames; trinary kept)
+#   eval     real images (WAC val/test, NAC test; all detectors), held-out simulated frames,
+#            speed; the JSON under benchmarks/results/*_$TAG.json
+#   mc       the paper's Monte Carlo in both worlds, trinary trials carried over from the
+#            previous runs (PREV_SYN, PREV_REAL: their detector did not change)
+# What is left by hand: the regression floors of tests/detect/test_lunanet_detector.py (run it
+# with -k regression -s), the model card, the README's tables, docs/results/.
+set -euo pipefail
+: "${CKPT:?CKPT=checkpoint to ship}" "${TAG:?TAG=name of the weights}"
+: "${LUNANET_REAL_DIR:?}" "${LUNANET_DEM_DIR:?}"
+PREV_SYN=${PREV_SYN:-runs/paper4}
+PREV_REAL=${PREV_REAL:-runs/paper-real4}
+PY=${PY:-.venv/bin/python}
+R=benchmarks/results
+W=src/lunanet/detect/weights
+STAGES=${*:-choose export noise eval mc}
+has() { [[ " $STAGES " == *" $1 "* ]]; }
+MC="--init perturbed --trajectories 100 --other-brightness-trajectories 20 --frames 120 \
+--detectors lunanet,trinary --brightness 0.7,1.0,1.3 --workers 2 --quiet"
+
+if has choose; then
+  cand=$(dirname "$CKPT")/candidate.pt
+  $PY -m lunanet train --export "$CKPT" --weights-out "$cand" --quiet
+  $PY -m benchmarks.compare_weights --real-dir "$LUNANET_REAL_DIR" --weights "shipped,$cand" \
+      --json $R/compare_weights_$TAG.json
+  best=$($PY -c "import json,sys; print(json.load(open(sys.argv[1]))['rows'][0]['weights'])" \
+      $R/compare_weights_$TAG.json)
+  if [[ "$best" == shipped && "${SHIP:-}" != force ]]; then
+    echo "the shipped weights stay: $TAG does not beat them on validation data"; exit 0
+  fi
+fi
+if has export; then
+  $PY -m lunanet train --export "$CKPT" --json $R/export_$TAG.json
+fi
+if has noise; then
+  $PY -m benchmarks.bench_noise_model --world real --detectors lunanet --tracks 80 --per-track 5 \
+      --out $R/measurement_noise_real.json --package-data $W/measured_noise.json
+  $PY -m benchmarks.bench_noise_model --world synthetic --detectors lunanet --tracks 40 \
+      --per-track 5 --out $R/measurement_noise_synthetic.json --package-data $W/measured_noise.json
+fi
+if has eval; then
+  $PY benchmarks/eval_real.py --real-dir "$LUNANET_REAL_DIR" --sets wac-val,wac-test,nac-test \
+      --lunanet-scales "1;1,0.5,0.25" --out $R/real_eval_$TAG.json
+  for B in 1.0 0.7 1.3; do
+    for WORLD in real synthetic; do
+      $PY -m lunanet evaluate-detector --world $WORLD --detector lunanet --frames 100 --seed 1 \
+          --brightness $B --quiet --json $R/lunanet_eval_${WORLD}_heldout_b${B}_$TAG.json
+    done
+  done
+  $PY -m lunanet bench --world synthetic --json $R/bench_$TAG.json
+fi
+if has mc; then
+  for pair in "synthetic $PREV_SYN runs/paper-$TAG" "real $PREV_REAL runs/paper-real-$TAG"; do
+    read -r WORLD PREV NEW <<<"$pair"
+    if [[ ! -d "$NEW" ]]; then
+      mkdir -p "$NEW/trials"
+      cp "$PREV/config.toml" "$NEW/"
+      cp "$PREV"/trials/trinary__* "$NEW/trials/"
+    fi
+    $PY -m lunanet montecarlo --world $WORLD $MC --out "$NEW"
+  done
+fi
