@@ -6,7 +6,8 @@
 # Run from the repository root with the real data (LUNANET_REAL_DIR, LUNANET_DEM_DIR). Stages,
 # in order (all by default; name some to redo only those):
 #   choose   candidate against the shipped file on validation data only (benchmarks/compare_weights);
-#            stops here unless the candidate's mean pyramid F1 is higher (SHIP=force to override)
+#            stops here unless the candidate's mean pyramid F1 over the three sets is higher and
+#            its WAC validation pyramid F1 is not lower (SHIP=force to override)
 #   export   lunanet train --export (package weights + .sha256.json; threshold of calibration.json)
 #   noise    measured_noise.json of LunaNet, both worlds (training-region frames; trinary kept)
 #   eval     real images (WAC val/test, NAC test; all detectors), held-out simulated frames,
@@ -33,9 +34,19 @@ if has choose; then
   $PY -m lunanet train --export "$CKPT" --weights-out "$cand" --quiet
   $PY -m benchmarks.compare_weights --real-dir "$LUNANET_REAL_DIR" --weights "shipped,$cand" \
       --json $R/compare_weights_$TAG.json
-  best=$($PY -c "import json,sys; print(json.load(open(sys.argv[1]))['rows'][0]['weights'])" \
-      $R/compare_weights_$TAG.json)
-  if [[ "$best" == shipped && "${SHIP:-}" != force ]]; then
+  # Ship only what is better on the mean pyramid F1 of the three sets AND not worse on the
+  # WAC validation set (the real imagery the detector issue is about).
+  verdict=$($PY - $R/compare_weights_$TAG.json <<'PYEOF'
+import json, sys
+rows = {r["weights"]: r for r in json.load(open(sys.argv[1]))["rows"]}
+old = rows.pop("shipped"); new = next(iter(rows.values()))
+wac = next(iter(old["pyramid"]))
+better = (new["mean_f1_pyramid"] > old["mean_f1_pyramid"]
+          and new["pyramid"][wac]["f1"] >= old["pyramid"][wac]["f1"])
+print("ship" if better else "keep")
+PYEOF
+)
+  if [[ "$verdict" != ship && "${SHIP:-}" != force ]]; then
     echo "the shipped weights stay: $TAG does not beat them on validation data"; exit 0
   fi
 fi
