@@ -32,9 +32,8 @@ STEPS = int(os.environ.get("STEPS", "2000"))
 CROP = int(os.environ.get("CROP", "128"))
 
 
-def main() -> None:
-    dem = os.environ["LUNANET_DEM_DIR"]
-    wac_train, wac_val, synthetic = wac_and_synthetic_sets(os.environ["LUNANET_REAL_DIR"])
+def slope_albedo_sets(dem: str):
+    """The two real-terrain sets with the slope albedo (cached): 150-1,000 and 1,000-3,800 m/px."""
     fine = build_dataset(DatasetConfig(n_frames=1600, seed=13, world="real", dem_dir=dem,
                                        exclude_test_bands=True),
                          cache=".train/realworld_slope_1600.npz")
@@ -43,6 +42,13 @@ def main() -> None:
                                          sun_el_range_deg=(15.0, 45.0), dem_dir=dem,
                                          exclude_test_bands=True),
                            cache=".train/realworld_coarse_1200.npz")
+    return fine, coarse
+
+
+def main() -> None:
+    dem = os.environ["LUNANET_DEM_DIR"]
+    wac_train, wac_val, synthetic = wac_and_synthetic_sets(os.environ["LUNANET_REAL_DIR"])
+    fine, coarse = slope_albedo_sets(dem)
     parts = [wac_train, fine, synthetic, coarse]
     print("parts", [len(p) for p in parts], flush=True)
     ds = concat_datasets(parts + [wac_val])

@@ -24,9 +24,10 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from train_real3 import wac_and_synthetic_sets  # noqa: E402
+from train_real5_experiment import slope_albedo_sets  # noqa: E402
 
 from lunanet.detect.datasets import concat_datasets  # noqa: E402
-from lunanet.detect.train import DatasetConfig, TrainConfig, build_dataset, train  # noqa: E402
+from lunanet.detect.train import TrainConfig, train  # noqa: E402
 
 STEPS = int(os.environ.get("STEPS", "14000"))
 
@@ -34,14 +35,7 @@ STEPS = int(os.environ.get("STEPS", "14000"))
 def main() -> None:
     dem = os.environ["LUNANET_DEM_DIR"]
     wac_train, wac_val, synthetic = wac_and_synthetic_sets(os.environ["LUNANET_REAL_DIR"])
-    fine = build_dataset(DatasetConfig(n_frames=1600, seed=13, world="real", dem_dir=dem,
-                                       exclude_test_bands=True),
-                         cache=".train/realworld_slope_1600.npz")
-    coarse = build_dataset(DatasetConfig(n_frames=1200, seed=17, world="real",
-                                         gsd_range_m=(1000.0, 3800.0),
-                                         sun_el_range_deg=(15.0, 45.0), dem_dir=dem,
-                                         exclude_test_bands=True),
-                           cache=".train/realworld_coarse_1200.npz")
+    fine, coarse = slope_albedo_sets(dem)
     parts = [wac_train, wac_train, fine, synthetic, coarse]
     print("parts", [len(p) for p in parts], flush=True)
     ds = concat_datasets(parts + [wac_val])
