@@ -10,10 +10,12 @@
 #            its WAC validation pyramid F1 is not lower (SHIP=force to override)
 #   export   lunanet train --export (package weights + .sha256.json; threshold of calibration.json)
 #   noise    measured_noise.json of LunaNet, both worlds (training-region frames; trinary kept)
-#   eval     real images (WAC val/test, NAC test; all detectors), held-out simulated frames,
+#   eval     real images (WAC val/test, NAC test; LunaNet: the trinary rows do not change),
+#            held-out simulated frames,
 #            speed; the JSON under benchmarks/results/*_$TAG.json
-#   mc       the paper's Monte Carlo in both worlds, trinary trials carried over from the
-#            previous runs (PREV_SYN, PREV_REAL: their detector did not change)
+#   mc       the paper's Monte Carlo in the worlds MC_WORLDS (default: real synthetic), trinary
+#            trials carried over from the previous runs (PREV_REAL, PREV_SYN: their detector did
+#            not change)
 # What is left by hand: the regression floors of tests/detect/test_lunanet_detector.py (run it
 # with -k regression -s), the model card, the README's tables, docs/results/.
 set -euo pipefail
@@ -61,7 +63,7 @@ if has noise; then
 fi
 if has eval; then
   $PY benchmarks/eval_real.py --real-dir "$LUNANET_REAL_DIR" --sets wac-val,wac-test,nac-test \
-      --lunanet-scales "1;1,0.5,0.25" --out $R/real_eval_$TAG.json
+      --detectors lunanet --lunanet-scales "1;1,0.5,0.25" --out $R/real_eval_$TAG.json
   for B in 1.0 0.7 1.3; do
     for WORLD in real synthetic; do
       $PY -m lunanet evaluate-detector --world $WORLD --detector lunanet --frames 100 --seed 1 \
@@ -71,8 +73,9 @@ if has eval; then
   $PY -m lunanet bench --world synthetic --json $R/bench_$TAG.json
 fi
 if has mc; then
-  for pair in "synthetic $PREV_SYN runs/paper-$TAG" "real $PREV_REAL runs/paper-real-$TAG"; do
-    read -r WORLD PREV NEW <<<"$pair"
+  for WORLD in ${MC_WORLDS:-real synthetic}; do
+    if [[ $WORLD == real ]]; then PREV=$PREV_REAL NEW=runs/paper-real-$TAG
+    else PREV=$PREV_SYN NEW=runs/paper-$TAG; fi
     if [[ ! -d "$NEW" ]]; then
       mkdir -p "$NEW/trials"
       cp "$PREV/config.toml" "$NEW/"
