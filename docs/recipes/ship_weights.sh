@@ -8,21 +8,20 @@
 #   choose   candidate against the shipped file on validation data only (benchmarks/compare_weights);
 #            stops here unless the candidate's mean pyramid F1 over the three sets is higher and
 #            its WAC validation pyramid F1 is not lower (SHIP=force to override)
-#   export   lunanet train --export (package weights + .sha256.json; threshold of calibration.json)
+#   export   lunanet train --export (package weights + .sha256.json; threshold THRESHOLD, else
+#            that of calibration.json)
 #   noise    measured_noise.json of LunaNet, both worlds (training-region frames; trinary kept)
 #   eval     real images (WAC val/test, NAC test; LunaNet: the trinary rows do not change),
-#            held-out simulated frames,
+#            held-out simulated frames (brightness SIM_BRIGHTNESS, default 1.0 0.7 1.3),
 #            speed; the JSON under benchmarks/results/*_$TAG.json
-#   mc       the paper's Monte Carlo in the worlds MC_WORLDS (default: real synthetic), trinary
-#            trials carried over from the previous runs (PREV_REAL, PREV_SYN: their detector did
-#            not change)
+#   mc       the paper's Monte Carlo in the worlds MC_WORLDS (default: real synthetic), all 280
+#            trials of each (a run's digest holds the measured noise figures of its detectors,
+#            so no trial of an earlier run, trinary's included, can be carried over)
 # What is left by hand: the regression floors of tests/detect/test_lunanet_detector.py (run it
 # with -k regression -s), the model card, the README's tables, docs/results/.
 set -euo pipefail
 : "${CKPT:?CKPT=checkpoint to ship}" "${TAG:?TAG=name of the weights}"
 : "${LUNANET_REAL_DIR:?}" "${LUNANET_DEM_DIR:?}"
-PREV_SYN=${PREV_SYN:-runs/paper4}
-PREV_REAL=${PREV_REAL:-runs/paper-real4}
 PY=${PY:-.venv/bin/python}
 R=benchmarks/results
 W=src/lunanet/detect/weights
@@ -33,7 +32,8 @@ MC="--init perturbed --trajectories 100 --other-brightness-trajectories 20 --fra
 
 if has choose; then
   cand=$(dirname "$CKPT")/candidate.pt
-  $PY -m lunanet train --export "$CKPT" --weights-out "$cand" --quiet
+  $PY -m lunanet train --export "$CKPT" --weights-out "$cand" ${THRESHOLD:+--threshold $THRESHOLD} \
+      --quiet
   $PY -m benchmarks.compare_weights --real-dir "$LUNANET_REAL_DIR" --weights "shipped,$cand" \
       --json $R/compare_weights_$TAG.json
   # Ship only what is better on the mean pyramid F1 of the three sets AND not worse on the
@@ -53,7 +53,8 @@ PYEOF
   fi
 fi
 if has export; then
-  $PY -m lunanet train --export "$CKPT" --json $R/export_$TAG.json
+  $PY -m lunanet train --export "$CKPT" ${THRESHOLD:+--threshold $THRESHOLD} \
+      --json $R/export_$TAG.json
 fi
 if has noise; then
   $PY -m benchmarks.bench_noise_model --world real --detectors lunanet --tracks 80 --per-track 5 \
@@ -64,7 +65,7 @@ fi
 if has eval; then
   $PY benchmarks/eval_real.py --real-dir "$LUNANET_REAL_DIR" --sets wac-val,wac-test,nac-test \
       --detectors lunanet --lunanet-scales "1;1,0.5,0.25" --out $R/real_eval_$TAG.json
-  for B in 1.0 0.7 1.3; do
+  for B in ${SIM_BRIGHTNESS:-1.0 0.7 1.3}; do
     for WORLD in real synthetic; do
       $PY -m lunanet evaluate-detector --world $WORLD --detector lunanet --frames 100 --seed 1 \
           --brightness $B --quiet --json $R/lunanet_eval_${WORLD}_heldout_b${B}_$TAG.json
@@ -74,13 +75,7 @@ if has eval; then
 fi
 if has mc; then
   for WORLD in ${MC_WORLDS:-real synthetic}; do
-    if [[ $WORLD == real ]]; then PREV=$PREV_REAL NEW=runs/paper-real-$TAG
-    else PREV=$PREV_SYN NEW=runs/paper-$TAG; fi
-    if [[ ! -d "$NEW" ]]; then
-      mkdir -p "$NEW/trials"
-      cp "$PREV/config.toml" "$NEW/"
-      cp "$PREV"/trials/trinary__* "$NEW/trials/"
-    fi
+    if [[ $WORLD == real ]]; then NEW=runs/paper-real-$TAG; else NEW=runs/paper-$TAG; fi
     $PY -m lunanet montecarlo --world $WORLD $MC --out "$NEW"
   done
 fi

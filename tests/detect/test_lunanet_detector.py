@@ -260,14 +260,15 @@ def test_detect_file_roundtrip(tmp_path: Path, bowls: np.ndarray) -> None:
 
 # --- regression on a fixed rendered frame ------------------------------------------------------
 
-# Measured with the shipped weights (training run .train/real3: from random weights on WAC,
-# real-terrain and synthetic frames, best step 2,500, threshold 0.5, bfloat16 on this machine):
-# 31 detections, 23 of the 27 recall-eligible catalog craters found (recall 0.852), precision
-# 0.935. (run4 weights, trained on synthetic frames only: 26/27, 0.963, precision 1.0.)
+# Measured with the shipped weights (training run .train/real6: real3 fine-tuned for 14,000 steps
+# on WAC, slope-albedo real-terrain and synthetic frames, best step 10,000, threshold 0.7,
+# bfloat16 on this machine): 40 detections, 25 of the 27 recall-eligible catalog craters found
+# (recall 0.926), precision 0.925. (real3: 23/27, 0.852, precision 0.935; run4, trained on
+# synthetic frames only: 26/27, 0.963, precision 1.0.)
 # The floors sit below those figures; when new weights are shipped, re-measure with
 #   .venv/bin/pytest tests/detect/test_lunanet_detector.py -k regression -s
 # and set them to just below the new figures.
-REGRESSION_MIN_RECALL = 0.80
+REGRESSION_MIN_RECALL = 0.88
 REGRESSION_MIN_PRECISION = 0.90
 
 
@@ -318,8 +319,9 @@ def test_bfloat16_inference_finds_the_same_craters(bowls: np.ndarray) -> None:
 # Three orthographic 256x256 tiles of the WAC validation region at 1,895 m/px with the catalog
 # rims inside them (tests/data/make_wac_fixtures.py; public-domain imagery). The floors sit just
 # below what the shipped weights measure.
-# real3 weights: precision 0.883, recall 0.471 (F1 0.614); run4 weights: 1.000 / 0.196.
-WAC_REGRESSION_MIN_RECALL = 0.42
+# real6 weights: precision 0.875, recall 0.529 (F1 0.660); real3: 0.883 / 0.471 (0.614);
+# run4: 1.000 / 0.196.
+WAC_REGRESSION_MIN_RECALL = 0.48
 WAC_REGRESSION_MIN_PRECISION = 0.83
 WAC_TILES = Path(__file__).resolve().parents[1] / "data" / "wac_val_tiles.npz"
 
