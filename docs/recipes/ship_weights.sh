@@ -75,7 +75,7 @@ if has eval; then
 fi
 if has mc; then
   for WORLD in ${MC_WORLDS:-real synthetic}; do
-    if [[ $WORLD == real ]]; then NEW=runs/paper-real-$TAG; else NEW=runs/paper-$TAG; fi
+    NEW=runs/paper-$WORLD-$TAG
     $PY -m lunanet montecarlo --world $WORLD $MC --out "$NEW"
   done
 fi
