@@ -14,8 +14,8 @@ None of them sees 75-105 E or 150-180 E; the WAC test strip and the NAC images a
 
 Run from the repository root after `train_real3.py`'s and `train_real5_experiment.py`'s data
 sets exist under `.train/` (`LUNANET_REAL_DIR`, `LUNANET_DEM_DIR` as there):
-`N_WAC=480 N_REAL=240 python docs/recipes/gpu_pack.py`, then `du -sh .gpu` (with the tracked
-files, about 22 MiB, it must stay under 64 MiB).
+`N_WAC=440 N_REAL=240 python docs/recipes/gpu_pack.py`, then `du -sb .gpu` (with the tracked
+files, about 25 MiB since session 7, and any untracked file it must stay under 64 MiB).
 """
 
 import os
@@ -39,7 +39,7 @@ def _slim(ds, what: str):
 
 
 def main() -> None:
-    n_wac, n_real = int(os.environ.get("N_WAC", "480")), int(os.environ.get("N_REAL", "240"))
+    n_wac, n_real = int(os.environ.get("N_WAC", "440")), int(os.environ.get("N_REAL", "240"))
     dem = os.environ["LUNANET_DEM_DIR"]
     wac_train, wac_val, _ = wac_and_synthetic_sets(os.environ["LUNANET_REAL_DIR"])
     fine, coarse = slope_albedo_sets(dem)
