@@ -252,9 +252,9 @@ def _chunks(items: list, n_jobs: int) -> list[list]:
 def render_in_parallel(fn: Any, chunks: list[tuple], n_jobs: int, *, first: Any) -> tuple:
     """``fn(*chunk)`` for every chunk in ``n_jobs`` processes, results joined in order.
 
-    Each call returns ``(images, masks, truths, cids)``; the joined tuple has the images and
-    masks stacked and the per-frame truth lists concatenated. ``n_jobs`` = 1 runs ``first()``
-    in this process instead (with its progress bar and already opened world).
+    Each call returns a tuple of per-frame fields, arrays (stacked) or lists (concatenated).
+    ``n_jobs`` = 1 runs ``first()`` in this process instead (with its progress bar and already
+    opened world).
     """
     if int(n_jobs) != n_jobs or n_jobs < 1:
         raise ConfigError(f"n_jobs must be a whole number >= 1; got {n_jobs}")
@@ -270,8 +270,8 @@ def render_in_parallel(fn: Any, chunks: list[tuple], n_jobs: int, *, first: Any)
         ok = True
     finally:
         executor.shutdown(wait=True, kill_workers=not ok)
-    return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
-            [t for p in parts for t in p[2]], [c for p in parts for c in p[3]])
+    return tuple(np.concatenate(field) if isinstance(field[0], np.ndarray)
+                 else [x for piece in field for x in piece] for field in zip(*parts, strict=True))
 
 
 def _render_specs(config: DatasetConfig, cam: Camera, specs: list[FrameSpec], *,
@@ -469,12 +469,10 @@ def build_wac_dataset(
                                  size_px=size_px)
     centres = [tuple(c) for c in centres]
     opts = (split, catalog, size_px, mask_width_px, mask_min_radius_px, real_dir)
-    images, masks, truths, cids = render_in_parallel(
+    images, masks, truths, cids, names = render_in_parallel(
         _cut_wac, [(opts, chunk) for chunk in _chunks(centres, n_jobs)], n_jobs,
         first=lambda: _cut_wac(opts, centres, bar=tqdm(desc=f"WAC {split}", total=len(centres),
                                                        disable=not progress)))
-    names = [t[1] for t in truths]
-    truths = [t[0] for t in truths]
     offsets = np.concatenate([[0], np.cumsum([len(t) for t in truths])]).astype(np.int64)
     meta = {"settings": settings, "source": "wac", "names": names}
     ds = RimDataset(images, masks, np.concatenate(truths).reshape(-1, 5),
@@ -485,26 +483,27 @@ def build_wac_dataset(
 
 
 def _cut_wac(opts: tuple, centres: list[tuple], *, bar: Any = None) -> tuple:
-    """WAC frames at ``centres``; the truth entries are ``(ellipses, frame name)`` pairs."""
+    """WAC frames at ``centres``: images, masks, truth ellipses, catalog ids, frame names."""
     from lunanet.render.imagery import wac_frame
 
     split, catalog, size_px, mask_width_px, mask_min_radius_px, real_dir = opts
     images = np.empty((len(centres), size_px, size_px), np.uint8)
     masks = np.empty_like(images)
-    truths, cids = [], []
+    truths, cids, names = [], [], []
     for i, (lat, lon, gsd) in enumerate(centres):
         fr = wac_frame(split, lat, lon, catalog=catalog, gsd_m=gsd, size_px=size_px,
                        real_dir=real_dir)
         images[i] = fr.image
         big = fr.truth[:, 2] >= mask_min_radius_px
         masks[i] = fr.grid.ring_mask(fr.truth[big], width_px=mask_width_px)
-        truths.append((fr.truth, fr.name))
+        truths.append(fr.truth)
         cids.append(fr.catalog_id)
+        names.append(fr.name)
         if bar is not None:
             bar.update(1)
     if bar is not None:
         bar.close()
-    return images, masks, truths, cids
+    return images, masks, truths, cids, names
 
 
 def concat_datasets(parts: list[RimDataset]) -> RimDataset:
