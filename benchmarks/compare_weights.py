@@ -8,7 +8,8 @@ The sets are those the image pyramid was chosen on (:mod:`benchmarks.choose_scal
 validation region tiled every 64 px and training-region simulated frames of the real-terrain
 and synthetic worlds; nothing of the WAC test strip, the NAC test images or the held-out
 longitudes. Each weights file (``shipped`` = the package's) is scored with its own stored
-threshold, single-scale and with the shipped pyramid (levels 1, 0.5, 0.25; merge radius 12 px).
+threshold (with ``--flips``, at each flip count: rows ``<weights>@flips=N``), single-scale
+and with the shipped pyramid (levels 1, 0.5, 0.25; merge radius 12 px).
 Ranked by the mean F1 of the pyramid rows over the three sets (what real images get), the
 single-scale WAC row beside it (what the navigation loop's noise models were measured with).
 """
@@ -29,12 +30,20 @@ from lunanet.files import atomic_write_text
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "compare_weights.json"
 
 
-def _detector(spec: str) -> LunaNetDetector:
+def _detector(spec: str, flips: int) -> LunaNetDetector:
     if spec == "shipped":
-        return LunaNetDetector(scales=PYRAMID_SCALES)
+        return LunaNetDetector(scales=PYRAMID_SCALES, flips=flips)
     if not Path(spec).is_file():
         raise ConfigError(f"--weights: no weights file at {spec} (or say 'shipped')")
-    return LunaNetDetector(spec, scales=PYRAMID_SCALES)
+    return LunaNetDetector(spec, scales=PYRAMID_SCALES, flips=flips)
+
+
+def _flip_counts(text: str) -> list[int]:
+    try:
+        return [int(v) for v in text.split(",")]
+    except ValueError:
+        raise ConfigError(f"--flips: comma-separated whole numbers (1, 2, 4, 8); got {text!r}"
+                          ) from None
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -42,17 +51,23 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--real-dir", default=None)
     ap.add_argument("--weights", default="shipped",
                     help="comma-separated weights files; 'shipped' is the package's")
+    ap.add_argument("--flips", default="1",
+                    help="comma-separated flip counts to score each weights file with "
+                         "(test-time flip averaging; 1 = none)")
     ap.add_argument("--wac-stride", type=int, default=64)
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--seed", type=int, default=11)
     ap.add_argument("--json", type=Path, default=DEFAULT_OUT)
     a = ap.parse_args(argv)
-    dets = {w: _detector(w) for w in a.weights.split(",")}
+    counts = _flip_counts(a.flips)
+    dets = {w if n == 1 else f"{w}@flips={n}": _detector(w, n)
+            for w in a.weights.split(",") for n in counts}
     sets = _frames(a)
     rows = []
     for name, det in dets.items():
         levels = detect_sets(det, sets)
-        row = {"weights": name, "threshold": det.threshold, "single": {}, "pyramid": {}}
+        row = {"weights": name, "threshold": det.threshold, "flips": det.flips, "single": {},
+               "pyramid": {}}
         for set_name, recs in levels.items():
             rmax = det.scale_max_radius_px
             row["single"][set_name] = score_setting(recs, (1.0,), rmax, det.postprocess)

@@ -72,7 +72,7 @@ def analyse(det: LunaNetDetector, frames: list[tuple[np.ndarray, np.ndarray, np.
     r, ok, q = (np.concatenate(v) if v else np.empty(0) for v in (radius, found, resp))
     ok = ok.astype(bool)
     rows = []
-    for lo, hi in zip(BINS_PX[:-1], BINS_PX[1:]):
+    for lo, hi in zip(BINS_PX[:-1], BINS_PX[1:], strict=True):
         s = (r >= lo) & (r < hi)
         miss = s & ~ok
         rows.append({"r_min_px": lo, "r_max_px": None if np.isinf(hi) else hi,

@@ -24,3 +24,10 @@ def test_a_crater_found_only_on_a_coarse_level_counts_for_the_pyramid_alone():
 def test_a_missing_weights_file_is_a_clear_error(tmp_path):
     with pytest.raises(ConfigError, match="no weights file"):
         compare_weights.main(["--weights", str(tmp_path / "none.pt")])
+
+
+def test_bad_flip_counts_are_clear_errors():
+    with pytest.raises(ConfigError, match="--flips: comma-separated whole numbers"):
+        compare_weights.main(["--flips", "1,two"])
+    with pytest.raises(ConfigError, match="flips must be one of"):
+        compare_weights.main(["--flips", "3"])

@@ -15,7 +15,7 @@ Validation (best checkpoint, then threshold): the 64 WAC validation-region frame
 strip and the NAC test images are not read.
 
 Run from the repository root (`LUNANET_REAL_DIR`, `LUNANET_DEM_DIR` as for `train_real3.py`):
-`STEPS=6000 OUT=.train/real7 python docs/recipes/train_real7.py [--resume]`.
+`OUT=.train/real7 python docs/recipes/train_real7.py [--resume]`.
 """
 
 import os
@@ -30,7 +30,7 @@ from train_real5_experiment import slope_albedo_sets  # noqa: E402
 from lunanet.detect.datasets import concat_datasets  # noqa: E402
 from lunanet.detect.train import TrainConfig, train  # noqa: E402
 
-STEPS = int(os.environ.get("STEPS", "6000"))
+STEPS = int(os.environ.get("STEPS", "5000"))
 CROP = int(os.environ.get("CROP", "192"))
 
 
@@ -44,7 +44,7 @@ def main() -> None:
     val_index = np.arange(len(ds) - len(wac_val), len(ds))
     cfg = TrainConfig(out_dir=os.environ.get("OUT", ".train/real7"), steps=STEPS, batch_size=8,
                       crop_px=CROP, lr=3e-4, lr_min=1e-5, warmup_steps=100,
-                      val_every=int(os.environ.get("VAL_EVERY", "750")), val_frames=64,
+                      val_every=int(os.environ.get("VAL_EVERY", "1000")), val_frames=64,
                       threads=2, seed=7, augment=True, checkpoint_every_s=120.0,
                       init_from=".train/real6/best.pt")
     print(train(cfg, dataset=ds, val_index=val_index, resume="--resume" in sys.argv,

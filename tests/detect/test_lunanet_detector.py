@@ -190,6 +190,25 @@ def test_bad_detector_options() -> None:
         LunaNetDetector(tile_px=100)
     with pytest.raises(ConfigError):
         LunaNetDetector(threads=0)
+    for bad in (3, 0, True, 2.5):
+        with pytest.raises(ConfigError, match="flips must be one of 1, 2, 4, 8"):
+            LunaNetDetector(flips=bad)
+
+
+@pytest.mark.parametrize("shape", [(64, 64), (40, 72)])
+def test_flip_averaging_is_the_mean_of_the_flipped_images_maps(shape) -> None:
+    img = np.random.default_rng(3).integers(0, 256, shape, dtype=np.uint8)
+    one = LunaNetDetector(dtype="float32")
+    flips = [lambda a: a, lambda a: a[:, ::-1], lambda a: a[::-1], lambda a: a[::-1, ::-1]]
+    flips += [lambda a, f=f: f(a).T for f in flips]  # each flip undone by itself (then .T)
+    undo = flips[:4] + [lambda a, f=f: f(a.T) for f in flips[:4]]
+    maps = [u(one.probability(np.ascontiguousarray(f(img))))
+            for f, u in zip(flips, undo, strict=True)]
+    for n in (1, 2, 4, 8):
+        avg = LunaNetDetector(dtype="float32", flips=n).probability(img)
+        np.testing.assert_allclose(avg, np.mean(maps[:n], axis=0), atol=1e-5)
+    assert LunaNetDetector(dtype="float32", flips=1).fingerprint() == one.fingerprint()
+    assert LunaNetDetector(dtype="float32", flips=2).fingerprint() != one.fingerprint()
 
 
 # --- files and the command line --------------------------------------------------------------

@@ -32,8 +32,8 @@ from lunanet.detect.unet import UNet, UNetConfig, count_parameters, fuse_batchno
 from lunanet.errors import ConfigError, DataNotFoundError, ModelError
 from lunanet.files import sha256_file
 
-__all__ = ["DEFAULT_WEIGHTS", "MIN_LEVEL_PX", "PYRAMID_SCALES", "SINGLE_SCALE",
-           "WEIGHTS_FORMAT", "WEIGHTS_FORMATS", "LunaNetDetector", "checksum_path",
+__all__ = ["DEFAULT_FLIPS", "DEFAULT_WEIGHTS", "FLIP_COUNTS", "MIN_LEVEL_PX", "PYRAMID_SCALES",
+           "SINGLE_SCALE", "WEIGHTS_FORMAT", "WEIGHTS_FORMATS", "LunaNetDetector", "checksum_path",
            "cpu_has_bf16", "load_weights", "parse_scales", "weights_content_sha256"]
 
 #: The weights shipped in the package; their SHA-256 is in ``lunanet_unet.sha256.json`` (a
@@ -56,6 +56,10 @@ SINGLE_SCALE: tuple[float, ...] = (1.0,)
 PYRAMID_SCALES: tuple[float, ...] = (1.0, 0.5, 0.25)
 #: Smallest side of a pyramid level, px: levels that would be smaller are skipped.
 MIN_LEVEL_PX = 16
+#: Test-time flip averaging: how many flips of each image the network sees (1 = none), the
+#: default of :class:`LunaNetDetector`; see its ``flips`` parameter and the model card.
+DEFAULT_FLIPS = 1
+FLIP_COUNTS = (1, 2, 4, 8)
 
 
 def checksum_path(weights: str | os.PathLike) -> Path:
@@ -286,6 +290,12 @@ class LunaNetDetector:
     scale_max_radius_px : float
         Of a crater found at several levels, the finest level where its radius, in that
         level's pixels, is at most this is kept (see ``merge_scales``).
+    flips : {1, 2, 4, 8}, optional
+        Test-time flip averaging: the rim map is the mean of the network's maps of the image
+        and of its flips, mapped back (2: left-right; 4: and up-down, and both; 8: and the
+        four transposed), one network pass per flip; the ellipses are then extracted once.
+        Default :data:`DEFAULT_FLIPS`. Averaging cancels responses that depend on the rim's
+        orientation in the frame (measured: ``benchmarks/flip_averaging.py``).
     dtype : {"auto", "float32", "bfloat16"}
         Arithmetic of the network. ``"auto"`` is bfloat16 on CPUs that compute it natively
         (:func:`cpu_has_bf16`), else float32. On the project's machine (AMD EPYC with
@@ -318,6 +328,7 @@ class LunaNetDetector:
         dtype: str = "auto",
         scales: Sequence[float] | None = None,
         scale_max_radius_px: float = 12.0,
+        flips: int | None = None,
     ) -> None:
         self.model, self.info = load_weights(weights, expected_sha256=expected_sha256)
         # Hashed now, not when asked: the file may be overwritten while this detector lives.
@@ -341,6 +352,11 @@ class LunaNetDetector:
             raise ConfigError(f"scale_max_radius_px must be a positive number of pixels; got "
                               f"{scale_max_radius_px}")
         self.scale_max_radius_px = float(scale_max_radius_px)
+        flips = DEFAULT_FLIPS if flips is None else flips
+        if flips not in FLIP_COUNTS or isinstance(flips, bool):
+            raise ConfigError(f"flips must be one of {', '.join(map(str, FLIP_COUNTS))} (network "
+                              f"passes per image); got {flips!r}")
+        self.flips = int(flips)
         self.threads = threads
         self.tile_px = int(tile_px)
         self.overlap_px = int(overlap_px)
@@ -371,7 +387,8 @@ class LunaNetDetector:
         tiling, the arithmetic (``dtype``: bfloat16 and float32 differ in the last bits) and,
         for pyramid inference, the levels and their merge (``scales``,
         ``scale_max_radius_px``; left out for single-scale inference, whose fingerprint is
-        the one it had before the pyramid existed). Two detectors with the same fingerprint
+        the one it had before the pyramid existed) and flip averaging (``flips``, left out
+        when 1). Two detectors with the same fingerprint
         give the same detections.
         """
         if getattr(self, "_fingerprint", None) is None:
@@ -386,6 +403,8 @@ class LunaNetDetector:
             if self.scales != SINGLE_SCALE:
                 payload["scales"] = list(self.scales)
                 payload["scale_max_radius_px"] = self.scale_max_radius_px
+            if self.flips != 1:
+                payload["flips"] = self.flips
             text = json.dumps(payload, sort_keys=True, default=str).encode()
             self._fingerprint = hashlib.sha256(text).hexdigest()
         return self._fingerprint
@@ -397,16 +416,30 @@ class LunaNetDetector:
     def __repr__(self) -> str:
         return (f"LunaNetDetector(weights={self.info['path']!r}, width="
                 f"{self.model.config.width}, threshold={self.threshold}, dtype={self.dtype!r}, "
-                f"scales={self.scales})")
+                f"scales={self.scales}, flips={self.flips})")
 
     def _run(self, img: np.ndarray) -> np.ndarray:
         from lunanet.detect.unet import pad_to_multiple
 
         padded, (h, w) = pad_to_multiple(img, self.model.config.multiple)
-        t = torch.from_numpy(padded)[None, None].to(_DTYPES[self.dtype])
-        t = t.contiguous(memory_format=torch.channels_last)
-        with torch.inference_mode():
-            p = torch.sigmoid(self.model(t).float())[0, 0, :h, :w]
+        x = torch.from_numpy(padded)[None, None].to(_DTYPES[self.dtype])
+        total = None
+        # One batch per orientation (the transposed flips change a non-square image's shape);
+        # each output is flipped back before it is added.
+        for kinds in ([k for k in range(self.flips) if k < 4], [k for k in range(self.flips)
+                                                                 if k >= 4]):
+            if not kinds:
+                continue
+            base = x.transpose(2, 3) if kinds[0] >= 4 else x
+            batch = torch.cat([_flip_hw(base, k) for k in kinds])
+            batch = batch.contiguous(memory_format=torch.channels_last)
+            with torch.inference_mode():
+                out = torch.sigmoid(self.model(batch).float())
+            for i, k in enumerate(kinds):
+                o = _flip_hw(out[i:i + 1], k)
+                o = o.transpose(2, 3) if k >= 4 else o
+                total = o if total is None else total + o
+        p = (total / self.flips)[0, 0, :h, :w]
         return p.numpy().astype(np.float32, copy=True)
 
     def probability(self, image: np.ndarray) -> np.ndarray:
@@ -497,6 +530,12 @@ class LunaNetDetector:
             found = probability_to_ellipses(self._probability(level), self.postprocess)
             out.append((s, rescale_ellipses(found, sx, sy)))
         return out
+
+
+def _flip_hw(t: torch.Tensor, k: int) -> torch.Tensor:
+    """Flip ``k`` of an (N, C, H, W) tensor: bit 0 left-right, bit 1 up-down (its own inverse)."""
+    dims = [d for d, bit in ((3, 1), (2, 2)) if k & bit]
+    return torch.flip(t, dims) if dims else t
 
 
 def parse_scales(text: str) -> tuple[float, ...]:
