@@ -419,7 +419,8 @@ def evaluate_detector_cmd(
                       progress=not quiet, world=world)
     payload = result.to_dict()
     write_json(json_path, payload, inputs=inputs)
-    print_table([(k, "-" if payload[k] is None else payload[k]) for k in keys], quiet)
+    print_table([(k, "-" if payload[k] is None else payload[k])
+                 for k in [*keys, "precision_catalog_sized"]], quiet)
 
 
 @app.command("tune-trinary")

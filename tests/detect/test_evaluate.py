@@ -13,11 +13,14 @@ from lunanet.detect.evaluate import evaluate_detector
 from lunanet.detect.trinary import TrinaryEdgeDetector
 
 
-def _fake_frame(truth: np.ndarray, catalog_id: np.ndarray, az: float = 0.5):
+def _fake_frame(truth: np.ndarray, catalog_id: np.ndarray, az: float = 0.5,
+                gsd_m: float = 1000.0):
     return SimpleNamespace(
         image=np.zeros((64, 64), np.uint8),
         truth=SimpleNamespace(ellipses=truth, catalog_id=catalog_id),
         sun_azimuth_image_rad=az,
+        pose=SimpleNamespace(altitude_m=100e3),
+        camera=SimpleNamespace(ground_sample_m=lambda alt: gsd_m * alt / 100e3),
     )
 
 
@@ -54,6 +57,25 @@ def test_evaluate_detector_scores_and_passes_the_sun():
     ev2 = evaluate_detector(oracle2, frames, give_sun=False)
     assert oracle2.suns == [None, None, None] and not ev2.sun_given
     assert ev2.score.f1 == 1.0
+
+
+def test_catalog_sized_precision_leaves_out_detections_below_the_catalogs_floor():
+    truth = np.array([[20, 20, 8, 8, 0.0]])  # 16 km across at 1 km/px
+    found = [truth[0], [45, 45, 2, 2, 0.0], [45, 15, 10, 10, 0.0]]  # true, 4 km, 20 km false
+
+    class Fixed:
+        name = "fixed"
+
+        def detect(self, image):
+            return [Ellipse.from_array(np.asarray(r, float)) for r in found]
+
+    d = evaluate_detector(Fixed(), [_fake_frame(truth, np.array([0]))]).to_dict()
+    assert d["precision"] == pytest.approx(1 / 3)
+    assert d["n_detections_catalog_sized"] == 2
+    assert d["precision_catalog_sized"] == pytest.approx(1 / 2)
+    assert d["catalog_sized_min_diameter_km"] == pytest.approx(6.25)
+    coarse = evaluate_detector(Fixed(), [_fake_frame(truth, np.array([0]), gsd_m=2000.0)])
+    assert coarse.to_dict()["n_detections_catalog_sized"] == 3  # the 2 px rim is 8 km there
 
 
 def test_detector_without_sun_keyword_is_called_plainly():

@@ -30,6 +30,7 @@ from lunanet.detect.metrics import (
     DetectionScore,
     FrameMatch,
     aggregate_matches,
+    ellipse_array,
     match_detections,
     recall_by_radius,
 )
@@ -38,6 +39,7 @@ from lunanet.errors import ConfigError
 from lunanet.protocol import frame_limits, renderer_fingerprint, sample_frame_specs
 
 __all__ = [
+    "CATALOG_SIZED_MIN_DIAMETER_KM",
     "DetectorEvaluation",
     "evaluate",
     "evaluate_detector",
@@ -95,6 +97,15 @@ def generate_frames(
     return frames
 
 
+CATALOG_SIZED_MIN_DIAMETER_KM = 5.0 * 1.25
+"""Smallest detection diameter, km, that the catalog truth can confirm or refute: the catalogs
+stop at 5 km (Povilaitis 2018: 5-20 km within +-60 deg; Head 2010: >= 20 km), and a match needs
+radii within 25 %, so a detection below 6.25 km could only match a crater under 5 km, which the
+truth of the real-terrain world does not hold (its DEM does show them).
+``precision_catalog_sized`` counts only detections at least this large; in the synthetic world,
+whose truth holds every crater drawn, it is the precision of those detections alone."""
+
+
 def _progress(items: Sequence[Any], enabled: bool, desc: str):
     if not enabled:
         return items
@@ -125,6 +136,9 @@ class DetectorEvaluation:
         that use it get it: ``uses_sun``).
     settings : dict
         How the frames were made (seed, brightness, region, ...).
+    catalog_sized : (int, int)
+        Detections of diameter >= :data:`CATALOG_SIZED_MIN_DIAMETER_KM` (at the frame's nadir
+        ground sample) and how many of them match a true crater.
     """
 
     detector: str
@@ -134,6 +148,7 @@ class DetectorEvaluation:
     cpu_ms_per_frame: np.ndarray = field(default_factory=lambda: np.empty(0))
     sun_given: bool = False
     settings: dict[str, Any] = field(default_factory=dict)
+    catalog_sized: tuple[int, int] = (0, 0)
 
     def to_dict(self) -> dict[str, Any]:
         """The ``evaluate-detector`` JSON: ``precision``, ``recall``, ``f1``, errors, timing."""
@@ -147,6 +162,10 @@ class DetectorEvaluation:
                 "recall_by_radius_px": recall_by_radius(self.matches),
             }
         )
+        n, tp = self.catalog_sized
+        out.update({"precision_catalog_sized": tp / n if n else None,
+                    "n_detections_catalog_sized": int(n),
+                    "catalog_sized_min_diameter_km": CATALOG_SIZED_MIN_DIAMETER_KM})
         out.update(self.settings)
         return out
 
@@ -200,6 +219,7 @@ def evaluate_detector(
     takes_sun = give_sun and uses_sun(detector)
     times, cpu = [], []
     matches = []
+    n_sized = tp_sized = 0
     for i, fr in enumerate(_progress(frames, progress, getattr(detector, "name", "detect"))):
         sun = fr.sun_azimuth_image_rad if give_sun else None
         t0, c0 = time.perf_counter(), time.process_time()
@@ -207,9 +227,13 @@ def evaluate_detector(
                                truth_ellipses=fr.truth.ellipses, seed=i)
         times.append((time.perf_counter() - t0) * 1e3)
         cpu.append((time.process_time() - c0) * 1e3)
-        matches.append(
-            match_detections(dets, fr.truth.ellipses, fr.truth.catalog_id, fr.image.shape[:2])
-        )
+        m = match_detections(dets, fr.truth.ellipses, fr.truth.catalog_id, fr.image.shape[:2])
+        matches.append(m)
+        d = ellipse_array(dets)
+        gsd_km = fr.camera.ground_sample_m(fr.pose.altitude_m) / 1e3
+        sized = 2.0 * np.sqrt(np.abs(d[:, 2] * d[:, 3])) * gsd_km >= CATALOG_SIZED_MIN_DIAMETER_KM
+        n_sized += int(sized.sum())
+        tp_sized += int(sized[m.det_index].sum())
     return DetectorEvaluation(
         detector=str(getattr(detector, "name", type(detector).__name__)),
         score=aggregate_matches(matches),
@@ -218,6 +242,7 @@ def evaluate_detector(
         cpu_ms_per_frame=np.asarray(cpu, dtype=float),
         sun_given=takes_sun,
         settings=dict(settings or {}),
+        catalog_sized=(n_sized, tp_sized),
     )
 
 
