@@ -33,6 +33,8 @@ app.add_typer(catalog_app, name="catalog")
 JsonOpt = typer.Option(None, "--json", help="Write machine-readable results to this file.")
 QuietOpt = typer.Option(False, "--quiet", help="No progress bar and no table.")
 DataDirOpt = typer.Option(None, "--data-dir", help="Folder holding the catalog CSV files.")
+FlipsOpt = typer.Option(None, "--flips", help="LunaNet test-time flip averaging: 1, 2, 4 or 8 "
+                        "network passes per image (default: the detector's).")
 WorldOpt = typer.Option("real", "--world", help="real (GLD100 terrain: the DEM must cover "
                         "the place) or synthetic (catalog craters perturbed, fast).")
 DemDirOpt = typer.Option(None, "--dem-dir", help="Real world: DEM GeoTIFF or folder "
@@ -174,6 +176,7 @@ def detect_cmd(
     scales: str | None = typer.Option(None, "--scales", help="LunaNet image-pyramid levels: "
                                       "1 (single scale, default) or 1,0.5,0.25 (better on "
                                       "real imagery with large craters)."),
+    flips: int | None = FlipsOpt,
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
@@ -185,7 +188,7 @@ def detect_cmd(
     preflight({"--json": json_path, "--overlay": overlay}, inputs=inputs,
               suffixes={"--overlay": IMAGE_SUFFIXES})
     payload = detect_file(image, detector, overlay=overlay, weights=weights,
-                          scales=_scales_opt(scales))
+                          scales=_scales_opt(scales), flips=flips)
     write_json(json_path, payload, inputs=inputs)
     print_table(
         [
@@ -374,6 +377,7 @@ def evaluate_detector_cmd(
     scales: str | None = typer.Option(None, "--scales", help="LunaNet image-pyramid levels: "
                                       "1 (single scale; default on simulated frames) or "
                                       "1,0.5,0.25 (default with --images)."),
+    flips: int | None = FlipsOpt,
     data_dir: Path | None = DataDirOpt,
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
@@ -396,7 +400,8 @@ def evaluate_detector_cmd(
         result = evaluate_on_images(detector, images, brightness=brightness, real_dir=real_dir,
                                     catalog=catalog, stride_px=stride, overlay=overlay,
                                     weights=weights, trinary_params=trinary_params,
-                                    progress=not quiet, scales=_scales_opt(scales))
+                                    progress=not quiet, scales=_scales_opt(scales),
+                                    flips=flips)
         payload = result.to_dict()
         write_json(json_path, payload, inputs=inputs)
         rows = [(k, "-" if payload[k] is None else payload[k])
@@ -409,11 +414,11 @@ def evaluate_detector_cmd(
     from lunanet.detect.evaluate import evaluate
 
     det: Any = detector
-    if weights is not None or trinary_params is not None or scales is not None:
+    if any(v is not None for v in (weights, trinary_params, scales, flips)):
         from lunanet.detect.evaluate_real import build_detector
 
         det = build_detector(detector, weights=weights, trinary_params=trinary_params,
-                             real_images=False, scales=_scales_opt(scales))
+                             real_images=False, scales=_scales_opt(scales), flips=flips)
     result = evaluate(det, frames, seed, brightness, region=region,
                       alt_km_range=(alt_km_min, alt_km_max), give_sun=not estimate_sun,
                       progress=not quiet, world=world)

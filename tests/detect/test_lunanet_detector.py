@@ -359,3 +359,18 @@ def test_regression_shipped_model_on_real_wac_tiles(det: LunaNetDetector) -> Non
     assert sum(m.n_eligible for m in matches) >= 40  # a meaningful test
     assert s.recall >= WAC_REGRESSION_MIN_RECALL
     assert s.precision >= WAC_REGRESSION_MIN_PRECISION
+
+
+def test_cli_flips_option(tmp_path: Path, bowls: np.ndarray, capsys) -> None:
+    from lunanet.cli import main
+
+    img = tmp_path / "bowls.png"
+    cv2.imwrite(str(img), bowls)
+    out = tmp_path / "d.json"
+    assert main(["detect", str(img), "--flips", "2", "--json", str(out), "--quiet"]) == 0
+    want = LunaNetDetector(flips=2).detect(bowls)
+    assert json.loads(out.read_text())["n_detections"] == len(want)
+    assert main(["detect", str(img), "--flips", "3", "--quiet"]) == 2
+    assert "flips must be one of 1, 2, 4, 8" in capsys.readouterr().err
+    assert main(["detect", str(img), "--detector", "trinary", "--flips", "2", "--quiet"]) == 2
+    assert "--flips applies to the lunanet detector only" in capsys.readouterr().err

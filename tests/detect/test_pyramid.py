@@ -195,6 +195,9 @@ def test_build_detector_and_cli_take_scales(tmp_path: Path, capsys) -> None:
     assert build_detector("lunanet", real_images=False).scales == SINGLE_SCALE
     with pytest.raises(ConfigError, match="lunanet detector only"):
         build_detector("trinary", scales=(1.0,))
+    assert build_detector("lunanet", flips=2).flips == 2
+    with pytest.raises(ConfigError, match="--flips applies to the lunanet detector only"):
+        build_detector("trinary", flips=2)
     assert main(["evaluate-detector", "--detector", "lunanet", "--scales", "1,0",
                  "--frames", "1", "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -119,11 +119,13 @@ def draw_overlay(image: np.ndarray, ellipses: list, path: str | os.PathLike | No
 def detect_file(path: str | os.PathLike, detector: str = "lunanet", *,
                 overlay: str | os.PathLike | None = None,
                 weights: str | os.PathLike | None = None,
-                scales: tuple[float, ...] | None = None) -> dict[str, Any]:
+                scales: tuple[float, ...] | None = None,
+                flips: int | None = None) -> dict[str, Any]:
     """Read an image file, find crater rims with a named detector, optionally draw them.
 
     ``weights``: the LunaNet weights file (default: the shipped one; verified on load).
     ``scales``: LunaNet image-pyramid levels (default the detector's, single scale).
+    ``flips``: LunaNet test-time flip averaging (1, 2, 4, 8; default the detector's).
     Returns the ``lunanet detect`` JSON: ``image``, ``detector``, ``width``, ``height``,
     ``detections`` (list of ``{x, y, a, b, theta}``, px and rad), ``n_detections``,
     ``detect_ms`` (the ``detect`` call only) and ``overlay`` (path or None).
@@ -131,12 +133,15 @@ def detect_file(path: str | os.PathLike, detector: str = "lunanet", *,
     if weights is not None and str(detector).strip().lower() != "lunanet":
         raise ConfigError(f"--weights applies to the lunanet detector only, not {detector!r} "
                           "(the trinary detector takes no weights file)")
-    if scales is not None and str(detector).strip().lower() != "lunanet":
-        raise ConfigError(f"--scales applies to the lunanet detector only, not {detector!r}")
+    for opt, value in (("--scales", scales), ("--flips", flips)):
+        if value is not None and str(detector).strip().lower() != "lunanet":
+            raise ConfigError(f"{opt} applies to the lunanet detector only, not {detector!r}")
     img = read_image(path)
     kwargs: dict[str, Any] = {} if weights is None else {"weights": weights}
     if scales is not None:
         kwargs["scales"] = scales
+    if flips is not None:
+        kwargs["flips"] = flips
     det = get_detector(detector, **kwargs)
     t0 = time.perf_counter()
     found = det.detect(img)

@@ -105,7 +105,7 @@ def apply_brightness(image: np.ndarray, brightness: float) -> np.ndarray:
 
 def build_detector(name: str, *, weights: str | os.PathLike | None = None,
                    trinary_params: str | None = None, real_images: bool = True,
-                   scales: Sequence[float] | None = None) -> Any:
+                   scales: Sequence[float] | None = None, flips: int | None = None) -> Any:
     """A detector by name, with its weights or parameter set.
 
     Parameters
@@ -124,15 +124,19 @@ def build_detector(name: str, *, weights: str | os.PathLike | None = None,
         validated pyramid (:data:`lunanet.detect.lunanet.PYRAMID_SCALES`, chosen on
         ``wac-val`` and training-region simulated frames), otherwise the detector's own
         default (single scale, as in the navigation loop).
+    flips : int, optional
+        LunaNet test-time flip averaging (1, 2, 4, 8); only for ``"lunanet"``; default the
+        detector's (:data:`lunanet.detect.lunanet.DEFAULT_FLIPS`).
     """
     key = str(name).strip().lower()
     if weights is not None and key != "lunanet":
         raise ConfigError("--weights applies to the lunanet detector only")
     if trinary_params is not None and key != "trinary":
         raise ConfigError(f"trinary parameters were given for the {key} detector")
-    if scales is not None and key != "lunanet":
-        raise ConfigError("--scales applies to the lunanet detector only")
-    kwargs: dict[str, Any] = {}
+    for opt, value in (("--scales", scales), ("--flips", flips)):
+        if value is not None and key != "lunanet":
+            raise ConfigError(f"{opt} applies to the lunanet detector only")
+    kwargs: dict[str, Any] = {} if flips is None else {"flips": flips}
     if weights is not None:
         kwargs["weights"] = weights
     if key == "lunanet" and scales is None and real_images:
@@ -374,6 +378,7 @@ def evaluate_on_images(
     frames: Sequence[Any] | None = None,
     progress: bool = False,
     scales: Sequence[float] | None = None,
+    flips: int | None = None,
 ) -> RealEvaluation:
     """Score a detector on a real image set (see the module docstring for the sets and rules).
 
@@ -394,7 +399,7 @@ def evaluate_on_images(
         Spacing of tile centres, px (WAC and GeoTIFF sets; 128 is the fixed tiling).
     overlay : path, optional
         Write a PNG sheet of the best and worst tiles by F1 (:func:`draw_overlay_sheet`).
-    weights, trinary_params, scales
+    weights, trinary_params, scales, flips
         See :func:`build_detector` (only when ``detector`` is a name).
     frames : sequence of ImageFrame, optional
         Already loaded frames of ``images`` (re-used across brightness levels; ``images`` then
@@ -418,11 +423,11 @@ def evaluate_on_images(
         info = {"images": str(images)}
     if isinstance(detector, str):
         det = build_detector(detector, weights=weights, trinary_params=trinary_params,
-                             scales=scales)
+                             scales=scales, flips=flips)
     else:
-        if scales is not None:
-            raise ConfigError("scales are given to a detector built by name; this one is "
-                              "built already")
+        if scales is not None or flips is not None:
+            raise ConfigError("scales and flips are given to a detector built by name; this "
+                              "one is built already")
         det = detector
     settings = dict(info)
     settings["brightness"] = float(brightness)
@@ -433,6 +438,8 @@ def evaluate_on_images(
         settings["weights"] = det.info.get("path")
     if getattr(det, "scales", None) is not None:
         settings["scales"] = [float(v) for v in det.scales]
+    if getattr(det, "flips", None) is not None:
+        settings["flips"] = int(det.flips)
     settings["sun_given"] = False
     result = evaluate_frames(det, frames, brightness=brightness, progress=progress,
                              settings=settings)
