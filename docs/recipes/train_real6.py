@@ -32,14 +32,19 @@ from lunanet.detect.train import TrainConfig, train  # noqa: E402
 STEPS = int(os.environ.get("STEPS", "14000"))
 
 
-def main() -> None:
-    dem = os.environ["LUNANET_DEM_DIR"]
+def real6_mix() -> tuple:
+    """real6's training mix (cached sets) with the 64 WAC validation frames last, and their
+    indices: ``(dataset, val_index)``."""
     wac_train, wac_val, synthetic = wac_and_synthetic_sets(os.environ["LUNANET_REAL_DIR"])
-    fine, coarse = slope_albedo_sets(dem)
+    fine, coarse = slope_albedo_sets(os.environ["LUNANET_DEM_DIR"])
     parts = [wac_train, wac_train, fine, synthetic, coarse]
     print("parts", [len(p) for p in parts], flush=True)
     ds = concat_datasets(parts + [wac_val])
-    val_index = np.arange(len(ds) - len(wac_val), len(ds))
+    return ds, np.arange(len(ds) - len(wac_val), len(ds))
+
+
+def main() -> None:
+    ds, val_index = real6_mix()
     cfg = TrainConfig(out_dir=os.environ.get("OUT", ".train/real6"), steps=STEPS, batch_size=8,
                       crop_px=128, lr=5e-4, lr_min=1e-5, warmup_steps=200, val_every=1000,
                       val_frames=64, threads=2, seed=6, augment=True, checkpoint_every_s=120.0,

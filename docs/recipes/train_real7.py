@@ -21,13 +21,9 @@ Run from the repository root (`LUNANET_REAL_DIR`, `LUNANET_DEM_DIR` as for `trai
 import os
 import sys
 
-import numpy as np
-
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from train_real3 import wac_and_synthetic_sets  # noqa: E402
-from train_real5_experiment import slope_albedo_sets  # noqa: E402
+from train_real6 import real6_mix  # noqa: E402
 
-from lunanet.detect.datasets import concat_datasets  # noqa: E402
 from lunanet.detect.train import TrainConfig, train  # noqa: E402
 
 STEPS = int(os.environ.get("STEPS", "5000"))
@@ -35,13 +31,7 @@ CROP = int(os.environ.get("CROP", "192"))
 
 
 def main() -> None:
-    dem = os.environ["LUNANET_DEM_DIR"]
-    wac_train, wac_val, synthetic = wac_and_synthetic_sets(os.environ["LUNANET_REAL_DIR"])
-    fine, coarse = slope_albedo_sets(dem)
-    parts = [wac_train, wac_train, fine, synthetic, coarse]
-    print("parts", [len(p) for p in parts], flush=True)
-    ds = concat_datasets(parts + [wac_val])
-    val_index = np.arange(len(ds) - len(wac_val), len(ds))
+    ds, val_index = real6_mix()
     cfg = TrainConfig(out_dir=os.environ.get("OUT", ".train/real7"), steps=STEPS, batch_size=8,
                       crop_px=CROP, lr=3e-4, lr_min=1e-5, warmup_steps=100,
                       val_every=int(os.environ.get("VAL_EVERY", "1000")), val_frames=64,
