@@ -198,7 +198,7 @@ def test_bad_detector_options() -> None:
 @pytest.mark.parametrize("shape", [(64, 64), (40, 72)])
 def test_flip_averaging_is_the_mean_of_the_flipped_images_maps(shape) -> None:
     img = np.random.default_rng(3).integers(0, 256, shape, dtype=np.uint8)
-    one = LunaNetDetector(dtype="float32")
+    one = LunaNetDetector(dtype="float32", flips=1)
     flips = [lambda a: a, lambda a: a[:, ::-1], lambda a: a[::-1], lambda a: a[::-1, ::-1]]
     flips += [lambda a, f=f: f(a).T for f in flips]  # each flip undone by itself (then .T)
     undo = flips[:4] + [lambda a, f=f: f(a.T) for f in flips[:4]]
@@ -279,10 +279,10 @@ def test_detect_file_roundtrip(tmp_path: Path, bowls: np.ndarray) -> None:
 
 # --- regression on a fixed rendered frame ------------------------------------------------------
 
-# Measured with the shipped weights (training run .train/real6: real3 fine-tuned for 14,000 steps
-# on WAC, slope-albedo real-terrain and synthetic frames, best step 10,000, threshold 0.7,
-# bfloat16 on this machine): 40 detections, 25 of the 27 recall-eligible catalog craters found
-# (recall 0.926), precision 0.925. (real3: 23/27, 0.852, precision 0.935; run4, trained on
+# Measured with the shipped weights (training run .train/real7: real6 fine-tuned on 192 px crops,
+# best step 3,000, threshold 0.7) and the default flip averaging (2 passes): 35 detections, 24 of
+# the 27 recall-eligible catalog craters found (recall 0.889), precision 0.943. (real6, one pass:
+# 25/27, 0.926, precision 0.925; real3: 23/27, 0.852, precision 0.935; run4, trained on
 # synthetic frames only: 26/27, 0.963, precision 1.0.)
 # The floors sit below those figures; when new weights are shipped, re-measure with
 #   .venv/bin/pytest tests/detect/test_lunanet_detector.py -k regression -s
@@ -310,7 +310,7 @@ def test_regression_shipped_model_on_a_fixed_rendered_frame(det: LunaNetDetector
 
 
 def test_inference_model_is_fused_and_equals_the_trained_network(bowls: np.ndarray) -> None:
-    det32 = LunaNetDetector(dtype="float32")
+    det32 = LunaNetDetector(dtype="float32", flips=1)  # one pass: the trained network's map
     assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in det32.model.modules())
     trained, _ = load_weights()
     np.testing.assert_allclose(det32.probability(bowls), trained.predict_proba(bowls / 255.0),
@@ -338,10 +338,10 @@ def test_bfloat16_inference_finds_the_same_craters(bowls: np.ndarray) -> None:
 # Three orthographic 256x256 tiles of the WAC validation region at 1,895 m/px with the catalog
 # rims inside them (tests/data/make_wac_fixtures.py; public-domain imagery). The floors sit just
 # below what the shipped weights measure.
-# real6 weights: precision 0.875, recall 0.529 (F1 0.660); real3: 0.883 / 0.471 (0.614);
-# run4: 1.000 / 0.196.
-WAC_REGRESSION_MIN_RECALL = 0.48
-WAC_REGRESSION_MIN_PRECISION = 0.83
+# real7 weights with the default flip averaging (2): precision 0.967, recall 0.588 (F1 0.731);
+# real6 single pass: 0.875 / 0.529 (0.660); real3: 0.883 / 0.471 (0.614); run4: 1.000 / 0.196.
+WAC_REGRESSION_MIN_RECALL = 0.55
+WAC_REGRESSION_MIN_PRECISION = 0.92
 WAC_TILES = Path(__file__).resolve().parents[1] / "data" / "wac_val_tiles.npz"
 
 

@@ -171,13 +171,14 @@ def test_levels_too_small_for_the_network_are_skipped(pyr: LunaNetDetector) -> N
 
 
 def test_fingerprint_knows_the_pyramid_and_keeps_single_scale_unchanged() -> None:
-    one = LunaNetDetector(scales=SINGLE_SCALE)
-    two = LunaNetDetector(scales=(1.0, 0.5))
+    one = LunaNetDetector(scales=SINGLE_SCALE, flips=1)
+    two = LunaNetDetector(scales=(1.0, 0.5), flips=1)
     assert one.fingerprint() != two.fingerprint() != LunaNetDetector(scales=PYRAMID).fingerprint()
-    assert LunaNetDetector(scales=(0.5, 1.0)).fingerprint() == two.fingerprint()
-    assert two.fingerprint() != LunaNetDetector(scales=(1.0, 0.5),
+    assert LunaNetDetector(scales=(0.5, 1.0), flips=1).fingerprint() == two.fingerprint()
+    assert two.fingerprint() != LunaNetDetector(scales=(1.0, 0.5), flips=1,
                                                 scale_max_radius_px=20).fingerprint()
-    # single scale: the payload the fingerprint had before the pyramid (caches stay valid)
+    # single scale, one pass: the payload the fingerprint had before the pyramid and flip
+    # averaging (caches of such runs stay valid)
     legacy = {"detector": "lunanet", "weights_sha256": one._weights_sha256,
               "postprocess": one.postprocess.to_dict(), "tile_px": one.tile_px,
               "overlap_px": one.overlap_px, "dtype": one.dtype}

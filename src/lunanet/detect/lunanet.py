@@ -57,8 +57,11 @@ PYRAMID_SCALES: tuple[float, ...] = (1.0, 0.5, 0.25)
 #: Smallest side of a pyramid level, px: levels that would be smaller are skipped.
 MIN_LEVEL_PX = 16
 #: Test-time flip averaging: how many flips of each image the network sees (1 = none), the
-#: default of :class:`LunaNetDetector`; see its ``flips`` parameter and the model card.
-DEFAULT_FLIPS = 1
+#: default of :class:`LunaNetDetector` (and so of the navigation loop); see its ``flips``
+#: parameter. 2 (the image and its left-right mirror) was chosen with the real7 weights on
+#: validation data only (``benchmarks/compare_weights.py --flips 1,2``; model card, "Flip
+#: averaging"); 4 gained 0.002 more at twice the passes.
+DEFAULT_FLIPS = 2
 FLIP_COUNTS = (1, 2, 4, 8)
 
 
