@@ -5,7 +5,8 @@
 #
 # Run from the repository root with the real data (LUNANET_REAL_DIR, LUNANET_DEM_DIR). Stages,
 # in order (all by default; name some to redo only those):
-#   choose   candidate against the shipped file on validation data only (benchmarks/compare_weights);
+#   choose   candidate against the shipped file on validation data only (benchmarks/compare_weights,
+#            both with FLIPS flip averaging, default 2: the detector's default since session 8);
 #            stops here unless the candidate's mean pyramid F1 over the three sets is higher and
 #            its WAC validation pyramid F1 is not lower (SHIP=force to override)
 #   export   lunanet train --export (package weights + .sha256.json; threshold THRESHOLD, else
@@ -35,13 +36,14 @@ if has choose; then
   $PY -m lunanet train --export "$CKPT" --weights-out "$cand" ${THRESHOLD:+--threshold $THRESHOLD} \
       --quiet
   $PY -m benchmarks.compare_weights --real-dir "$LUNANET_REAL_DIR" --weights "shipped,$cand" \
-      --json $R/compare_weights_$TAG.json
+      --flips "${FLIPS:-2}" --json $R/compare_weights_$TAG.json
   # Ship only what is better on the mean pyramid F1 of the three sets AND not worse on the
   # WAC validation set (the real imagery the detector issue is about).
   verdict=$($PY - $R/compare_weights_$TAG.json <<'PYEOF'
 import json, sys
-rows = {r["weights"]: r for r in json.load(open(sys.argv[1]))["rows"]}
-old = rows.pop("shipped"); new = next(iter(rows.values()))
+rows = json.load(open(sys.argv[1]))["rows"]
+old = next(r for r in rows if r["weights"].split("@")[0] == "shipped")
+new = next(r for r in rows if r is not old)
 wac = next(iter(old["pyramid"]))
 better = (new["mean_f1_pyramid"] > old["mean_f1_pyramid"]
           and new["pyramid"][wac]["f1"] >= old["pyramid"][wac]["f1"])
