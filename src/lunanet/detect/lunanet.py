@@ -297,8 +297,9 @@ class LunaNetDetector:
         Test-time flip averaging: the rim map is the mean of the network's maps of the image
         and of its flips, mapped back (2: left-right; 4: and up-down, and both; 8: and the
         four transposed), one network pass per flip; the ellipses are then extracted once.
-        Default :data:`DEFAULT_FLIPS`. Averaging cancels responses that depend on the rim's
-        orientation in the frame (measured: ``benchmarks/flip_averaging.py``).
+        Default :data:`DEFAULT_FLIPS` (chosen on validation data with
+        ``benchmarks/compare_weights.py --flips``; model card). Averaging damps responses that
+        hold in one orientation of the frame only, which raises precision.
     dtype : {"auto", "float32", "bfloat16"}
         Arithmetic of the network. ``"auto"`` is bfloat16 on CPUs that compute it natively
         (:func:`cpu_has_bf16`), else float32. On the project's machine (AMD EPYC with
