@@ -430,8 +430,8 @@ class LunaNetDetector:
         total = None
         # One batch per orientation (the transposed flips change a non-square image's shape);
         # each output is flipped back before it is added.
-        for kinds in ([k for k in range(self.flips) if k < 4], [k for k in range(self.flips)
-                                                                 if k >= 4]):
+        ks = range(self.flips)
+        for kinds in ([k for k in ks if k < 4], [k for k in ks if k >= 4]):
             if not kinds:
                 continue
             base = x.transpose(2, 3) if kinds[0] >= 4 else x
