@@ -747,7 +747,17 @@ class RealWorld(World):
         :attr:`truth_min_diameter_m`. The others (background craters, and map craters below
         the DEM's resolution, such as LU1319381's 1-4.7 km craters on the 474 m GLD100) are
         drawn by the renderer from a crater profile at their place."""
-        return (craters.catalog_id >= 0) & (2.0 * craters.radius_m >= self.truth_min_diameter_m)
+        is_cat = craters.catalog_id >= 0
+        dem = self.dem
+        if not hasattr(dem, "pixel_m_at") or len(dem.layers()) <= 1:  # one limit everywhere
+            return is_cat & (2.0 * craters.radius_m >= self.truth_min_diameter_m)
+        # Several resolutions (256 px/deg blocks over the 64 px/deg bands): the limit is the
+        # local DEM pixel's, so a 2 km crater is in the DEM inside a block and drawn outside.
+        c = np.asarray(craters.center_m, dtype=float).reshape(-1, 3)
+        lat = np.degrees(np.arcsin(np.clip(c[:, 2] / np.linalg.norm(c, axis=1), -1.0, 1.0)))
+        lon = np.degrees(np.arctan2(c[:, 1], c[:, 0]))
+        limit = self.truth_min_dem_px * dem.pixel_m_at(lat, lon)
+        return is_cat & (2.0 * craters.radius_m >= limit)
 
 
 _REAL_WORLDS: OrderedDict[tuple[int, str], RealWorld] = OrderedDict()

@@ -223,3 +223,62 @@ def test_device_is_not_identity_and_old_checkpoints_resume(tmp_path: Path) -> No
     assert r.finished
     with pytest.raises(ConfigError, match="loader_threads"):
         train(_cfg(tmp_path / "r", loader_threads=2, steps=8), progress=False, resume=True)
+
+
+def test_unknown_ground_is_left_out_of_the_loss() -> None:
+    """Pixels marked invalid (a missing LU tile) do not change the loss, whatever the network
+    says there; with every pixel valid the loss is the unmasked one."""
+    g = torch.Generator().manual_seed(0)
+    y = (torch.rand(2, 1, 32, 32, generator=g) > 0.9).float()
+    logits = torch.randn(2, 1, 32, 32, generator=g)
+    valid = torch.ones_like(y)
+    valid[:, :, :, 16:] = 0
+    other = logits.clone()
+    other[:, :, :, 16:] = 8.0  # confident rims on unknown ground
+    a = rim_loss(logits, y, valid=valid)
+    assert float(a) == pytest.approx(float(rim_loss(other, y, valid=valid)), rel=1e-6)
+    assert float(rim_loss(other, y)) != pytest.approx(float(rim_loss(logits, y)), rel=1e-3)
+    assert float(rim_loss(logits, y, valid=torch.ones_like(y))) == pytest.approx(
+        float(rim_loss(logits, y)), rel=1e-5)
+
+
+def test_valid_masks_travel_with_the_data_set(tmp_path: Path) -> None:
+    from lunanet.detect.datasets import concat_datasets
+    from lunanet.detect.train import _sample_batch
+
+    ds = make_synthetic_dataset(4, seed=2, size=48)
+    valid = np.ones_like(ds.masks)
+    valid[1, :, :24] = 0
+    part = RimDataset(ds.images, ds.masks, ds.truth, ds.catalog_id, ds.offsets, dict(ds.meta),
+                      valid)
+    assert part.content_sha256() != ds.content_sha256()
+    back = load_dataset(part.save(tmp_path / "v.npz"))
+    np.testing.assert_array_equal(back.valid, valid)
+    assert load_dataset(ds.save(tmp_path / "plain.npz")).valid is None
+    np.testing.assert_array_equal(part.subset(np.array([1])).valid[0], valid[1])
+    both = concat_datasets([ds, part])
+    assert both.valid.shape == both.masks.shape
+    assert both.valid[:4].all() and not both.valid[5].all()
+    with pytest.raises(ConfigError):
+        RimDataset(ds.images, ds.masks, ds.truth, ds.catalog_id, ds.offsets, {}, valid[:2])
+    # Crops: the valid crop turns and flips with its image; without one, the draws (and so
+    # the batches) are those of a set without a valid mask.
+    x1, y1, v1 = _sample_batch(part, np.array([1]), np.random.default_rng(5), 6, 32)
+    x0, y0, v0 = _sample_batch(ds, np.array([1]), np.random.default_rng(5), 6, 32)
+    assert v0 is None and torch.equal(x0, x1) and torch.equal(y0, y1)
+    assert 0 < float(v1.mean()) < 1
+
+
+def test_labelled_ground_marks_the_covered_tiles() -> None:
+    from lunanet.camera import Camera
+    from lunanet.catalog.maps import MapCoverage
+    from lunanet.detect.datasets import labelled_ground
+    from lunanet.render import pose_over
+
+    cam = Camera(64, 64, 30.0)
+    cov = MapCoverage(((0.0, 30.0, 0.0, 30.0),), 1.0, "test")
+    inside = labelled_ground(cov, cam, pose_over(10.0, 10.0, 100.0))
+    assert inside.dtype == np.uint8 and inside.all()
+    edge = labelled_ground(cov, cam, pose_over(10.0, 0.0, 100.0))  # the tile's west edge
+    assert 0.3 < edge.mean() < 0.7
+    assert not labelled_ground(cov, cam, pose_over(-10.0, 10.0, 100.0)).any()

@@ -209,3 +209,25 @@ def test_measured_blocks_get_their_own_correction():
     # The held-out test block was never measured: it gets the median.
     assert gld100_256ppd_shift_px("gld100_256ppd_N00_N15_E075_E090.tif") == (1.0, -1.0)
     assert set(GLD100_256PPD_FILES) >= {"gld100_256ppd_S45_S30_W180_W165.tif"}
+
+
+def test_resolved_crater_size_follows_the_local_layer(two_res):
+    """Inside the fine block a crater of 5 fine pixels is in the DEM; the same crater outside
+    it (coarse ground) is not, and is drawn from a profile instead."""
+    from lunanet.catalog import CraterCatalog
+    from lunanet.world import TrueCraters
+
+    dem = Dem(sorted(str(p) for p in two_res.rglob("*.tif")))
+    fine_m, coarse_m = (lay["pixel_m"] for lay in dem.layers())
+    px = dem.pixel_m_at(np.array([5.0, 8.0, 5.0]), np.array([-20.0, -20.0, -23.0]))
+    np.testing.assert_allclose(px, [fine_m, coarse_m, coarse_m])
+    assert coarse_m == pytest.approx(4 * fine_m)
+
+    cat = CraterCatalog(np.array([5.0]), np.array([-20.0]), np.array([8.0]),
+                        np.zeros(1, np.int8), np.full(1, ""))
+    world = RealWorld(cat, dem=dem, background=False, truth_min_dem_px=10.0)
+    diameter = 12.0 * fine_m  # resolved by the fine layer, not by the coarse one (3 px)
+    centres = np.stack([moon.unit_vector_from_latlon(np.radians(5.0), np.radians(-20.0)),
+                        moon.unit_vector_from_latlon(np.radians(8.0), np.radians(-23.0))])
+    craters = TrueCraters(centres * moon.RADIUS_M, np.full(2, diameter / 2), np.array([0, 0]))
+    assert world.in_dem(craters).tolist() == [True, False]

@@ -75,6 +75,15 @@ class DatasetConfig:
         Keep every frame's footprint off ``TRAIN_EXCLUDED_LON_DEG`` in the synthetic world too
         (the default: the data rule of the real-imagery protocol). ``False`` reproduces the
         data sets made before the rule (runs 1-4), whose synthetic frames could see 75-105 E.
+    map_name : {"head-povilaitis", "lu1319381", "auto"}
+        The world's crater map (:func:`lunanet.catalog.load_map`), hence the labels. With a
+        map complete to a size somewhere (LU1319381's tiles), each frame also gets a
+        :attr:`RimDataset.valid` mask: 0 where its ground lies outside that coverage.
+    centre_boxes : tuple of (lat_min, lat_max, lon_min, lon_max) or None
+        Keep only frames centred in one of these boxes (deg), e.g. the 256 px/deg DEM blocks.
+    avoid_lon_deg : tuple of (lon_min, lon_max)
+        Longitude bands (deg) no footprint may touch, besides ``TRAIN_EXCLUDED_LON_DEG``
+        (e.g. the WAC validation region, to keep validation ground out of training).
     """
 
     n_frames: int = 3000
@@ -87,14 +96,21 @@ class DatasetConfig:
     world: str = "synthetic"
     dem_dir: str | None = None
     exclude_test_bands: bool = True
+    map_name: str = "head-povilaitis"
+    centre_boxes: tuple[tuple[float, float, float, float], ...] | None = None
+    avoid_lon_deg: tuple[tuple[float, float], ...] = ()
 
     def key(self) -> str:
         """Short hash naming the cache of this configuration.
 
-        ``world = "synthetic"`` and ``dem_dir = None`` are left out of the hashed text, so
-        data sets cached before the world switch keep their keys.
+        ``world = "synthetic"``, ``dem_dir = None`` and the map, box and band settings at
+        their defaults are left out of the hashed text, so older caches keep their keys.
         """
         d = asdict(self)
+        for name, default in (("map_name", "head-povilaitis"), ("centre_boxes", None),
+                              ("avoid_lon_deg", ())):
+            if d[name] == default or d[name] == []:
+                del d[name]
         if not d["exclude_test_bands"]:  # the frames of data sets made before the rule
             del d["exclude_test_bands"]
         if d["world"] == "synthetic":
@@ -121,6 +137,11 @@ class RimDataset:
     offsets : numpy.ndarray of int, shape (N + 1,)
     meta : dict
         How the data set was made (configuration, frame specifications).
+    valid : numpy.ndarray of uint8 {0, 1}, shape (N, H, W), or None
+        Where the mask is a label: 1 on ground whose map lists every crater the frame can
+        show, 0 on unknown ground (a missing LU1319381 tile), whose pixels the training loss
+        leaves out (an unlisted crater there is not evidence of no crater). ``None``: every
+        pixel is labelled.
     """
 
     images: np.ndarray
@@ -129,6 +150,7 @@ class RimDataset:
     catalog_id: np.ndarray
     offsets: np.ndarray
     meta: dict = field(default_factory=dict)
+    valid: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.images.shape != self.masks.shape or self.images.ndim != 3:
@@ -136,6 +158,9 @@ class RimDataset:
                 f"images and masks must both be (N, H, W); got {self.images.shape} and "
                 f"{self.masks.shape}"
             )
+        if self.valid is not None and self.valid.shape != self.masks.shape:
+            raise ConfigError(f"valid must have the masks' shape {self.masks.shape}; got "
+                              f"{self.valid.shape}")
         if len(self.offsets) != len(self.images) + 1 or self.offsets[-1] != len(self.truth):
             raise ConfigError("truth offsets do not fit the number of frames and ellipses")
 
@@ -156,13 +181,17 @@ class RimDataset:
         truth = np.concatenate([t for t, _ in parts]) if parts else np.empty((0, 5))
         cid = np.concatenate([c for _, c in parts]) if parts else np.empty(0, dtype=np.int64)
         return RimDataset(self.images[idx], self.masks[idx], truth.reshape(-1, 5),
-                          cid.astype(np.int64), offsets, dict(self.meta))
+                          cid.astype(np.int64), offsets, dict(self.meta),
+                          None if self.valid is None else self.valid[idx])
 
     def content_sha256(self) -> str:
         """Hex SHA-256 of the data set's own content (every array's dtype, shape and bytes,
         and the metadata): stored by :meth:`save`, checked when a cache is read."""
         h = hashlib.sha256(b"lunanet-rim-dataset v1")
-        for arr in (self.images, self.masks, self.truth, self.catalog_id, self.offsets):
+        arrays = [self.images, self.masks, self.truth, self.catalog_id, self.offsets]
+        if self.valid is not None:  # left out when absent: older data sets keep their digest
+            arrays.append(self.valid)
+        for arr in arrays:
             a = np.ascontiguousarray(arr)
             h.update(f"{a.dtype.str}{a.shape}".encode())
             h.update(a.tobytes())
@@ -174,10 +203,11 @@ class RimDataset:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         digest = self.content_sha256()
+        extra = {} if self.valid is None else {"valid": self.valid}
         return atomic_write(path, lambda tmp: np.savez_compressed(
             tmp, images=self.images, masks=self.masks, truth=self.truth,
             catalog_id=self.catalog_id, offsets=self.offsets,
-            meta=np.array(json.dumps(self.meta)), content_sha256=np.array(digest),
+            meta=np.array(json.dumps(self.meta)), content_sha256=np.array(digest), **extra,
         ), suffix=".npz")
 
 
@@ -189,7 +219,8 @@ def load_dataset(path: str | os.PathLike) -> RimDataset:
     try:
         with np.load(path, allow_pickle=False) as z:
             return RimDataset(z["images"], z["masks"], z["truth"], z["catalog_id"],
-                              z["offsets"], json.loads(str(z["meta"])))
+                              z["offsets"], json.loads(str(z["meta"])),
+                              z["valid"] if "valid" in z.files else None)
     except (OSError, KeyError, ValueError) as exc:
         raise ConfigError(f"{path} is not a LunaNet training data set ({exc})") from exc
 
@@ -246,7 +277,8 @@ def build_dataset(
     if ds is not None and ds.meta.get("config_key") == config.key():
         return ds
     cam = camera or Camera()
-    world = make_world(config.world, seed=config.world_seed, dem_dir=config.dem_dir)
+    world = make_world(config.world, seed=config.world_seed, dem_dir=config.dem_dir,
+                       map_name=config.map_name)
     if config.world == "synthetic" and not config.exclude_test_bands:
         specs = sample_training_specs(config.n_frames, config.seed, region="train", camera=cam,
                                       gsd_range_m=config.gsd_range_m,
@@ -258,7 +290,8 @@ def build_dataset(
         first=lambda: _render_specs(config, cam, specs, world=world,
                                     bar=tqdm(desc="rendering", total=len(specs),
                                              disable=not progress)))
-    images, masks, truths, cids = frames
+    images, masks, truths, cids = frames[:4]
+    valid = frames[4] if len(frames) > 4 else None
     counts = np.array([len(t) for t in truths])
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     meta = {
@@ -270,7 +303,7 @@ def build_dataset(
         "source": "render_frame",
     }
     ds = RimDataset(images, masks, np.concatenate(truths).reshape(-1, 5),
-                    np.concatenate(cids), offsets, meta)
+                    np.concatenate(cids), offsets, meta, valid)
     if cache is not None:
         ds.save(cache)
     return ds
@@ -315,25 +348,51 @@ def _render_specs(config: DatasetConfig, cam: Camera, specs: list[FrameSpec], *,
     from lunanet.world import make_world
 
     if world is None:
-        world = make_world(config.world, seed=config.world_seed, dem_dir=config.dem_dir)
+        world = make_world(config.world, seed=config.world_seed, dem_dir=config.dem_dir,
+                           map_name=config.map_name)
     kwargs: dict[str, Any] = {}
     if config.mask_width_px is not None:
         kwargs["mask_width_px"] = config.mask_width_px
+    complete = getattr(world.catalog, "complete", None)
     images = np.empty((len(specs), cam.height, cam.width), np.uint8)
     masks = np.empty_like(images)
+    valid = np.ones_like(images) if complete is not None else None
     truths, cids = [], []
     for i, spec in enumerate(specs):
         frame = render_frame(spec.pose, cam, Sun(spec.sun_elevation_deg, spec.sun_azimuth_deg),
                              config.brightness, spec.render_seed, world=world, **kwargs)
         images[i] = frame.image
         masks[i] = frame.mask
+        if valid is not None:
+            valid[i] = labelled_ground(complete, cam, spec.pose)
         truths.append(np.asarray(frame.truth.ellipses, dtype=float).reshape(-1, 5))
         cids.append(np.asarray(frame.truth.catalog_id, dtype=np.int64).reshape(-1))
         if bar is not None:
             bar.update(1)
     if bar is not None:
         bar.close()
-    return images, masks, truths, cids
+    if valid is None:
+        return images, masks, truths, cids
+    return images, masks, truths, cids, valid
+
+
+def labelled_ground(complete: Any, camera: Camera, pose: Any) -> np.ndarray:
+    """uint8 mask of the pixels whose ground (the ray's hit on the reference sphere) lies in
+    ``complete``, a :class:`lunanet.catalog.MapCoverage`: where the map lists every crater
+    it can, so the rim mask is a label; 0 elsewhere and off the limb.
+
+    The sphere is close enough: the coverage is whole 30-degree tiles, and a few km of relief
+    moves a hit by well under a pixel of the tile grid's edge at training altitudes.
+    """
+    from lunanet import moon
+
+    ys, xs = np.mgrid[0:camera.height, 0:camera.width].astype(float)
+    rays = camera.pixel_rays(np.stack([xs, ys], axis=-1)) @ pose.R
+    pts, hit = moon.ray_sphere(pose.position, rays, moon.RADIUS_M)
+    with np.errstate(invalid="ignore"):
+        lat = np.degrees(np.arcsin(np.clip(pts[..., 2] / np.linalg.norm(pts, axis=-1), -1, 1)))
+        lon = np.degrees(np.arctan2(pts[..., 1], pts[..., 0]))
+    return (hit & complete.covers(lat, lon)).astype(np.uint8)
 
 
 def _covered_specs(config: DatasetConfig, cam: Camera, world: Any) -> list[FrameSpec]:
@@ -356,6 +415,7 @@ def _covered_specs(config: DatasetConfig, cam: Camera, world: Any) -> list[Frame
     from lunanet.protocol import TRAIN_EXCLUDED_LON_DEG
 
     boxes = world_coverage(world)
+    bands = tuple(TRAIN_EXCLUDED_LON_DEG) + tuple(tuple(b) for b in config.avoid_lon_deg)
 
     def allowed_all(specs: list[FrameSpec]) -> list[bool]:
         # The frame centre first (vectorised, cheap), then the whole footprint.
@@ -365,12 +425,13 @@ def _covered_specs(config: DatasetConfig, cam: Camera, world: Any) -> list[Frame
             centre = np.ones(len(specs), bool)
         else:
             centre = inside_coverage(lat, lon, boxes) if len(specs) else np.zeros(0, bool)
+        if config.centre_boxes is not None and len(specs):
+            centre &= inside_coverage(lat, lon, [tuple(b) for b in config.centre_boxes])
         out = []
         for s, ok in zip(specs, centre, strict=True):
             if ok:
                 margin = footprint_margin_deg(cam, s.alt_km)
-                ok = (not touches_lon_bands(s.lat_deg, s.lon_deg, margin,
-                                            TRAIN_EXCLUDED_LON_DEG)
+                ok = (not touches_lon_bands(s.lat_deg, s.lon_deg, margin, bands)
                       and (boxes is None or frame_covered(world, s.pose, cam)))
             out.append(bool(ok))
         return out
@@ -559,5 +620,10 @@ def concat_datasets(parts: list[RimDataset]) -> RimDataset:
     starts = np.cumsum([0] + [len(p) for p in parts]).tolist()
     meta = {"parts": [{"start": int(starts[i]), "n": len(p), "meta_source": p.meta.get("source")}
                       for i, p in enumerate(parts)]}
+    valid = None
+    if any(p.valid is not None for p in parts):  # a part without one is labelled everywhere
+        valid = np.concatenate([np.ones_like(p.masks) if p.valid is None else p.valid
+                                for p in parts])
     return RimDataset(np.concatenate([p.images for p in parts]),
-                      np.concatenate([p.masks for p in parts]), truth, cid, offsets, meta)
+                      np.concatenate([p.masks for p in parts]), truth, cid, offsets, meta,
+                      valid)

@@ -99,19 +99,32 @@ WEIGHTS_OUT_REQUIRED = (
 
 
 def rim_loss(logits: torch.Tensor, target: torch.Tensor, *, pos_weight: float = 3.0,
-             dice_weight: float = 1.0) -> torch.Tensor:
+             dice_weight: float = 1.0, valid: torch.Tensor | None = None) -> torch.Tensor:
     """Loss for thin rim rings: positive-weighted BCE plus ``dice_weight`` times soft Dice.
 
     Rim pixels are a few percent of a frame; ``pos_weight`` up-weights them in the
     cross-entropy, and the Dice term (1 - 2|P T| / (|P| + |T|), over the whole batch) scores the
     overlap of predicted and true rings independently of how rare they are.
+
+    ``valid`` (same shape, 1 = labelled, 0 = unknown ground) leaves the unlabelled pixels out
+    of both terms: the cross-entropy is their mean over labelled pixels, the Dice sums run
+    over labelled pixels only. ``None``: every pixel counts (the same numbers as before).
     """
-    bce = F.binary_cross_entropy_with_logits(
-        logits, target, pos_weight=torch.tensor(pos_weight, dtype=logits.dtype)
-    )
+    pw = torch.tensor(pos_weight, dtype=logits.dtype)
+    if valid is None:
+        bce = F.binary_cross_entropy_with_logits(logits, target, pos_weight=pw)
+        p = torch.sigmoid(logits)
+    else:
+        v = valid.to(logits.dtype)
+        per_px = F.binary_cross_entropy_with_logits(logits, target, pos_weight=pw,
+                                                    reduction="none")
+        bce = (per_px * v).sum() / v.sum().clamp_min(1.0)
+        p = torch.sigmoid(logits) * v
+        target = target * v
     if dice_weight == 0:
         return bce
-    p = torch.sigmoid(logits)
+    if valid is None:
+        p = torch.sigmoid(logits)
     inter = (p * target).sum()
     dice = 1.0 - (2.0 * inter + 1.0) / (p.sum() + target.sum() + 1.0)
     return bce + dice_weight * dice
@@ -141,8 +154,10 @@ def _augment_photometry(im: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 def _sample_batch(ds: RimDataset, index: np.ndarray, rng: np.random.Generator, batch: int,
-                  crop: int, *, augment: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
-    """Random crops with random flips and quarter turns from frames ``index``.
+                  crop: int, *, augment: bool = False
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Random crops with random flips and quarter turns from frames ``index``: images,
+    masks, and the crops of :attr:`RimDataset.valid` (``None`` when the set has none).
 
     With ``augment``, each crop also gets :func:`_augment_photometry`.
     """
@@ -154,16 +169,20 @@ def _sample_batch(ds: RimDataset, index: np.ndarray, rng: np.random.Generator, b
     flips = rng.integers(0, 2, batch)
     xs = np.empty((batch, 1, crop, crop), np.float32)
     ys = np.empty_like(xs)
+    vs = None if ds.valid is None else np.empty_like(xs)
     for j in range(batch):
-        im = ds.images[frames[j], y0[j]:y0[j] + crop, x0[j]:x0[j] + crop]
-        mk = ds.masks[frames[j], y0[j]:y0[j] + crop, x0[j]:x0[j] + crop]
-        im, mk = np.rot90(im, turns[j]), np.rot90(mk, turns[j])
+        win = (frames[j], slice(y0[j], y0[j] + crop), slice(x0[j], x0[j] + crop))
+        im, mk = np.rot90(ds.images[win], turns[j]), np.rot90(ds.masks[win], turns[j])
         if flips[j]:
             im, mk = im[:, ::-1], mk[:, ::-1]
         x = np.ascontiguousarray(im, dtype=np.float32) / np.float32(255.0)
         xs[j, 0] = _augment_photometry(x, rng) if augment else x
         ys[j, 0] = mk
-    return torch.from_numpy(xs), torch.from_numpy(ys)
+        if vs is not None:  # same crop, turn and flip; no draw, so the stream is unchanged
+            v = np.rot90(ds.valid[win], turns[j])
+            vs[j, 0] = v[:, ::-1] if flips[j] else v
+    return torch.from_numpy(xs), torch.from_numpy(ys), \
+        None if vs is None else torch.from_numpy(vs)
 
 
 # --------------------------------------------------------------------------------------------
@@ -577,7 +596,7 @@ def resolve_device(name: str) -> torch.device:
 
 
 def _step_batch(ds: RimDataset, index: np.ndarray, cfg: TrainConfig,
-                step: int) -> tuple[torch.Tensor, torch.Tensor]:
+                step: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """The batch of ``step`` when batches are drawn ahead (``loader_threads`` >= 1)."""
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 3, int(step)]))
     return _sample_batch(ds, index, rng, cfg.batch_size, cfg.crop_px, augment=cfg.augment)
@@ -602,7 +621,7 @@ class _BatchesAhead:
             self._queue.append(self._pool.submit(_step_batch, *self._args, self._next))
             self._next += 1
 
-    def take(self, steps: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def take(self, steps: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         batch = self._queue.pop(0).result()
         self._fill(steps)
         return batch
@@ -861,14 +880,16 @@ def train(
                     for g in opt.param_groups:
                         g["lr"] = _lr_at(cfg, step)
                     if ahead is not None:
-                        x, y = ahead.take(cfg.steps)
+                        x, y, v = ahead.take(cfg.steps)
                     else:
-                        x, y = _sample_batch(ds, train_idx, rng, cfg.batch_size, cfg.crop_px,
-                                             augment=cfg.augment)
+                        x, y, v = _sample_batch(ds, train_idx, rng, cfg.batch_size,
+                                                cfg.crop_px, augment=cfg.augment)
                     x, y = x.to(device, non_blocking=True), y.to(device, non_blocking=True)
+                    if v is not None:
+                        v = v.to(device, non_blocking=True)
                     opt.zero_grad(set_to_none=True)
                     loss = rim_loss(model(x), y, pos_weight=cfg.pos_weight,
-                                    dice_weight=cfg.dice_weight)
+                                    dice_weight=cfg.dice_weight, valid=v)
                     if not torch.isfinite(loss):
                         raise ModelError(f"training diverged at step {step} (loss {loss.item()})")
                     loss.backward()
@@ -955,9 +976,11 @@ def _validate(model: UNet, ds: RimDataset, val_idx: np.ndarray, cfg: TrainConfig
                 continue
             x = torch.from_numpy(ds.images[i] / np.float32(255.0))[None, None].to(dev)
             y = torch.from_numpy(ds.masks[i].astype(np.float32))[None, None].to(dev)
+            v = None if ds.valid is None else \
+                torch.from_numpy(ds.valid[i].astype(np.float32))[None, None].to(dev)
             logits = model(x)
             losses.append(float(rim_loss(logits, y, pos_weight=cfg.pos_weight,
-                                         dice_weight=cfg.dice_weight)))
+                                         dice_weight=cfg.dice_weight, valid=v)))
             probs.append(torch.sigmoid(logits)[0, 0].float().cpu().numpy().copy())
     table = _scores_at(probs, ds, val_idx, (0.5, 0.7, 0.9), PostprocessConfig())
     on_rim = np.concatenate([p[ds.masks[i] > 0] for p, i in zip(probs, val_idx, strict=True)])

@@ -1107,6 +1107,36 @@ class Dem:
                 out |= inside & np.isfinite(lon)
         return out
 
+    def pixel_m_at(self, lat_deg: np.ndarray, lon_deg: np.ndarray) -> np.ndarray:
+        """North-south pixel (m) of the finest layer whose files contain each point.
+
+        Where several resolutions join (256 px/deg blocks over 64 px/deg bands) the size of
+        crater the DEM resolves depends on the place, not on the finest file. Points that no
+        file contains get the coarsest layer's pixel (they have no surface of their own).
+
+        Parameters
+        ----------
+        lat_deg, lon_deg : array_like, same shape
+            Planetocentric latitude and east longitude, deg.
+
+        Returns
+        -------
+        numpy.ndarray of float, same shape
+        """
+        lat = np.asarray(lat_deg, dtype=np.float64)
+        lon = np.asarray(lon_deg, dtype=np.float64)
+        lat, lon = np.broadcast_arrays(lat, lon)
+        sizes = [float(np.radians(lay.dlat) * moon.RADIUS_M) for lay in self._layers]
+        out = np.full(lat.shape, sizes[-1])
+        if len(sizes) == 1:
+            return out
+        todo = np.ones(lat.shape, dtype=bool)
+        for n, size in enumerate(sizes[:-1]):  # finest first
+            here = todo & self.covers(lat, lon, layer=n)
+            out[here] = size
+            todo &= ~here
+        return out
+
     def check_covers(self, lat_deg: np.ndarray, lon_deg: np.ndarray, *,
                      what: str = "the ground") -> None:
         """Raise a one-line :class:`~lunanet.errors.DataNotFoundError` unless every point is
