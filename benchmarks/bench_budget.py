@@ -38,8 +38,8 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from benchmarks.fast_trial import fast_trial  # noqa: E402
 from lunanet.files import atomic_write_text  # noqa: E402
-from lunanet.sim.fast_trial import fast_trial  # noqa: E402
 from lunanet.sim.scenario import ScenarioConfig  # noqa: E402
 
 _ROOT = Path(__file__).resolve().parents[1]

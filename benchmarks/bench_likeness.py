@@ -95,17 +95,17 @@ import numpy as np  # noqa: E402
 from scipy.ndimage import gaussian_filter  # noqa: E402
 from scipy.stats import skew  # noqa: E402
 
+from benchmarks.likeness import (  # noqa: E402
+    histogram_distance,
+    radial_power_spectrum,
+    spectrum_distance_db,
+)
 from lunanet.camera import Camera, Pose  # noqa: E402
 from lunanet.errors import GeometryError  # noqa: E402
 from lunanet.files import atomic_write_text  # noqa: E402
 from lunanet.render import Sun, pose_over, render_frame  # noqa: E402
 from lunanet.render import surface as _fr  # noqa: E402
 from lunanet.render.imagery import TRAIN_EXCLUDED_LON_DEG, WAC_GSD_M, wac_file  # noqa: E402
-from lunanet.render.likeness import (  # noqa: E402
-    histogram_distance,
-    radial_power_spectrum,
-    spectrum_distance_db,
-)
 from lunanet.render.mosaic import mosaic_frame, sample_latlon  # noqa: E402
 from lunanet.world import World, make_world  # noqa: E402
 

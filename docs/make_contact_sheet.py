@@ -75,7 +75,7 @@ def real_sheet(out: Path, real_dir: Path, dem_dir: Path | None = None) -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the benchmarks package
     from benchmarks import bench_likeness as bl
 
-    from lunanet.render.likeness import radial_power_spectrum, standardise
+    from benchmarks.likeness import radial_power_spectrum, standardise
     from lunanet.world import make_world
 
     worlds = {"real": make_world("real", seed=0, dem_dir=dem_dir or real_dir / "gld100_dem"),

@@ -2,14 +2,8 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the benchmarks package
-
 from benchmarks import bench_likeness as bl  # noqa: E402
 
 from lunanet.errors import GeometryError  # noqa: E402

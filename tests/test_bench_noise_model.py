@@ -3,14 +3,9 @@
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the benchmarks package
-
 from benchmarks import bench_noise_model as bn  # noqa: E402
 
 from lunanet.camera import Camera, project_points  # noqa: E402

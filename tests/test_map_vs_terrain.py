@@ -3,14 +3,9 @@
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the benchmarks package
-
 from benchmarks import map_vs_terrain as mt  # noqa: E402
 
 from lunanet import moon  # noqa: E402

@@ -80,8 +80,8 @@ def lu8_sets() -> tuple:
     print(f"bands {len(bands)} {time.perf_counter() - t:.0f} s", flush=True)
     cat = load_map("auto")
     wac_train = build_wac_dataset("train", 1200, 83, catalog=cat, gsd_range_m=(1895.0, 3790.0),
-                                  real_dir=real_dir, cache=OUT / "wac_train_1200.npz", progress=False,
-                                  n_jobs=JOBS)
+                                  real_dir=real_dir, cache=OUT / "wac_train_1200.npz",
+                                  progress=False, n_jobs=JOBS)
     wac_val = build_wac_dataset("val", 64, 9, catalog=cat, gsd_range_m=(1895.0, 3790.0),
                                 real_dir=real_dir, cache=OUT / "wac_val_64.npz", n_jobs=JOBS,
                                 progress=False)

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from benchmarks.fast_trial import fast_trial
 from scipy.stats import chi2
 
 from lunanet.errors import ConfigError
-from lunanet.sim.fast_trial import fast_trial
 from lunanet.sim.scenario import load_config
 from lunanet.sim.trial import TrajectorySetup
 

@@ -6,10 +6,7 @@ unit spectrum, a sinusoid puts its power in its own ring, blurring changes the h
 
 import numpy as np
 import pytest
-from scipy.ndimage import gaussian_filter
-
-from lunanet.errors import ImageError
-from lunanet.render.likeness import (
+from benchmarks.likeness import (
     HistogramDistance,
     Likeness,
     histogram_distance,
@@ -18,6 +15,9 @@ from lunanet.render.likeness import (
     spectrum_distance_db,
     standardise,
 )
+from scipy.ndimage import gaussian_filter
+
+from lunanet.errors import ImageError
 
 
 def _noise(shape=(64, 64), seed=0):
