@@ -135,3 +135,31 @@ def test_fingerprints_tell_settings_apart(weights):
     assert detector_fingerprint(t) != detector_fingerprint(get_detector("trinary", seed=1))
     assert detector_fingerprint(get_detector("truth")) != \
         detector_fingerprint(get_detector("truth", noise_px=2.0))
+
+
+def test_a_run_resumes_on_another_kind_of_cpu(tmp_path):
+    """The arithmetic (bfloat16 where the CPU has it, float32 elsewhere) is not part of the
+    model's fingerprint: a folder begun on one kind of CPU resumes on the other, each trial
+    recording its arithmetic; trials recorded under the older fingerprints (which named the
+    arithmetic) are the same model's."""
+    from lunanet.detect.lunanet import LunaNetDetector
+
+    bf, f32 = LunaNetDetector(dtype="bfloat16"), LunaNetDetector(dtype="float32")
+    assert bf.fingerprint() == f32.fingerprint()
+    assert (bf.arithmetic, f32.arithmetic) == ("bfloat16", "float32")
+    assert bf.legacy_fingerprints() == f32.legacy_fingerprints()
+    assert bf.fingerprint() not in bf.legacy_fingerprints()
+
+    cfg = load_config(trajectories=2, frames=15, detectors=("lunanet",), brightness=(1.0,),
+                      world="synthetic")
+    fp = {"lunanet": f32.fingerprint()}
+    old = {"lunanet": f32.legacy_fingerprints()[1]}  # written by the older code on bf16
+    RunStore(tmp_path, cfg, fingerprints=old).save(synthetic_trial(cfg, "lunanet", 1.0, 0))
+    with pytest.raises(ConfigError, match="changed since 1 of its trials"):
+        RunStore(tmp_path, cfg, fingerprints=fp).scan()
+    ident = {"lunanet": {"aliases": f32.legacy_fingerprints(), "arithmetic": "float32"}}
+    store = RunStore(tmp_path, cfg, fingerprints=fp, identities=ident)
+    assert len(store.scan()[0]) == 1
+    store.save(synthetic_trial(cfg, "lunanet", 1.0, 1))
+    records = [json.loads(p.read_text()) for p in sorted((tmp_path / "trials").glob("*.json"))]
+    assert [r.get("detector_arithmetic") for r in records] == [None, "float32"]

@@ -415,34 +415,51 @@ class LunaNetDetector:
         return Path(self.info["path"])
 
     def fingerprint(self) -> str:
-        """SHA-256 (hex) of everything this detector's output depends on.
+        """SHA-256 (hex) of the detector model: what its output depends on, except the
+        arithmetic.
 
         Covers the SHA-256 of the weights file's bytes (network, stored threshold and
         post-processing), the effective post-processing settings (threshold included), the
-        tiling, the arithmetic (``dtype``: bfloat16 and float32 differ in the last bits) and,
-        for pyramid inference, the levels and their merge (``scales``,
-        ``scale_max_radius_px``; left out for single-scale inference, whose fingerprint is
-        the one it had before the pyramid existed) and flip averaging (``flips``, left out
-        when 1). Two detectors with the same fingerprint
-        give the same detections.
+        tiling and, for pyramid inference, the levels and their merge (``scales``,
+        ``scale_max_radius_px``; left out for single-scale inference) and flip averaging
+        (``flips``, left out when 1). Two detectors with the same fingerprint and the same
+        :attr:`arithmetic` give the same detections; across arithmetics (bfloat16 on CPUs
+        that compute it natively, float32 elsewhere) the probability maps differ in their
+        last bits, so a rim at the threshold may come or go. The arithmetic is left out on
+        purpose: a Monte Carlo run begun on one kind of CPU resumes on the other (each trial
+        records the arithmetic that made it), instead of being refused as another model.
         """
         if getattr(self, "_fingerprint", None) is None:
-            payload = {
-                "detector": self.name,
-                "weights_sha256": self._weights_sha256,
-                "postprocess": self.postprocess.to_dict(),
-                "tile_px": self.tile_px,
-                "overlap_px": self.overlap_px,
-                "dtype": self.dtype,
-            }
-            if self.scales != SINGLE_SCALE:
-                payload["scales"] = list(self.scales)
-                payload["scale_max_radius_px"] = self.scale_max_radius_px
-            if self.flips != 1:
-                payload["flips"] = self.flips
-            text = json.dumps(payload, sort_keys=True, default=str).encode()
-            self._fingerprint = hashlib.sha256(text).hexdigest()
+            self._fingerprint = self._digest(None)
         return self._fingerprint
+
+    @property
+    def arithmetic(self) -> str:
+        """The network's arithmetic, ``"float32"`` or ``"bfloat16"`` (see ``dtype``)."""
+        return str(self.dtype)
+
+    def legacy_fingerprints(self) -> tuple[str, ...]:
+        """The fingerprints this model had when the arithmetic was part of them (one per
+        arithmetic): a run folder written then is still this model's."""
+        return tuple(self._digest(d) for d in _DTYPES)
+
+    def _digest(self, dtype: str | None) -> str:
+        payload = {
+            "detector": self.name,
+            "weights_sha256": self._weights_sha256,
+            "postprocess": self.postprocess.to_dict(),
+            "tile_px": self.tile_px,
+            "overlap_px": self.overlap_px,
+        }
+        if dtype is not None:  # the older definition
+            payload["dtype"] = dtype
+        if self.scales != SINGLE_SCALE:
+            payload["scales"] = list(self.scales)
+            payload["scale_max_radius_px"] = self.scale_max_radius_px
+        if self.flips != 1:
+            payload["flips"] = self.flips
+        text = json.dumps(payload, sort_keys=True, default=str).encode()
+        return hashlib.sha256(text).hexdigest()
 
     def inputs_mtime(self) -> float:
         """Last modification time of the weights file (POSIX s): when its model last changed."""

@@ -32,8 +32,9 @@ from lunanet.errors import ConfigError
 if TYPE_CHECKING:  # pragma: no cover - annotations only: importing the registry stays light
     from lunanet.camera import Ellipse
 
-__all__ = ["DETECTOR_NAMES", "MEASURED_NOISE_FILE", "detector_fingerprint",
-           "detector_inputs_mtime", "get_detector", "measured_noise", "reads_truth",
+__all__ = ["DETECTOR_NAMES", "MEASURED_NOISE_FILE", "detector_arithmetic",
+           "detector_fingerprint", "detector_fingerprint_aliases", "detector_inputs_mtime",
+           "get_detector", "measured_noise", "reads_truth",
            "run_detector", "uses_sun"]
 
 # name -> (module, class): the factory of each detector, imported when first built.
@@ -193,7 +194,7 @@ def detector_fingerprint(detector: Any) -> str:
     The detector's own ``fingerprint()`` when it has one (LunaNet: the weights file's SHA-256
     and its post-processing settings); otherwise its class and its public attributes
     (trinary: its parameter set and seed; truth: its noise model and seed). Two detectors with
-    the same fingerprint give the same detections.
+    the same fingerprint and the same :func:`detector_arithmetic` give the same detections.
     """
     own = getattr(detector, "fingerprint", None)
     if callable(own):
@@ -203,6 +204,20 @@ def detector_fingerprint(detector: Any) -> str:
                "class": f"{type(detector).__module__}.{type(detector).__qualname__}",
                "attrs": attrs}
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+
+def detector_arithmetic(detector: Any) -> str | None:
+    """The arithmetic a detector computes in (LunaNet: ``"float32"`` or ``"bfloat16"``), or
+    None for one whose output does not depend on it (trinary, truth)."""
+    own = getattr(detector, "arithmetic", None)
+    return None if own is None else str(own)
+
+
+def detector_fingerprint_aliases(detector: Any) -> tuple[str, ...]:
+    """Older fingerprints of the same detector model (LunaNet: those that named the
+    arithmetic), accepted when a run folder written with them is resumed."""
+    own = getattr(detector, "legacy_fingerprints", None)
+    return tuple(str(f) for f in own()) if callable(own) else ()
 
 
 def detector_inputs_mtime(detector: Any) -> float | None:

@@ -50,6 +50,7 @@ __all__ = [
     "default_workers",
     "demo_config",
     "detector_fingerprints",
+    "detector_identities",
     "group_from_trial_fn",
     "probe_scheduler",
     "run_montecarlo",
@@ -182,12 +183,28 @@ def detector_fingerprints(config: ScenarioConfig
     changed_at
         Detector name -> mtime of its input files (POSIX s; None: it loads none).
     """
-    from lunanet.detect.registry import detector_fingerprint, detector_inputs_mtime
+    fps, changed_at, _ = detector_identities(config)
+    return fps, changed_at
+
+
+def detector_identities(config: ScenarioConfig) -> tuple[dict, dict, dict]:
+    """:func:`detector_fingerprints` and, per detector, what a run folder also records:
+    ``{"aliases": older fingerprints of the same model, "arithmetic": float32 / bfloat16 or
+    None}`` (:func:`lunanet.detect.registry.detector_fingerprint_aliases`,
+    :func:`~lunanet.detect.registry.detector_arithmetic`)."""
+    from lunanet.detect.registry import (
+        detector_arithmetic,
+        detector_fingerprint,
+        detector_fingerprint_aliases,
+        detector_inputs_mtime,
+    )
     from lunanet.sim.trial import make_detector
 
     dets = {name: make_detector(name) for name in config.detectors}
     return ({n: detector_fingerprint(d) for n, d in dets.items()},
-            {n: detector_inputs_mtime(d) for n, d in dets.items()})
+            {n: detector_inputs_mtime(d) for n, d in dets.items()},
+            {n: {"aliases": detector_fingerprint_aliases(d),
+                 "arithmetic": detector_arithmetic(d)} for n, d in dets.items()})
 
 
 def _default_group_fn() -> GroupFn:
@@ -345,10 +362,11 @@ def run_montecarlo(
     lock = RunStore.claim_folder(out_dir)
     try:
         changed_at: dict[str, float | None] = {}
+        identities: dict[str, dict] = {}
         if fingerprints is None and trial_fn is None and group_fn is None:
-            fingerprints, changed_at = detector_fingerprints(config)
+            fingerprints, changed_at, identities = detector_identities(config)
         store = RunStore(out_dir, config, fingerprints=fingerprints, changed_at=changed_at,
-                         lock=lock)
+                         identities=identities, lock=lock)
     except BaseException:
         lock.release()
         raise

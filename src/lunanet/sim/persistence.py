@@ -182,6 +182,12 @@ class RunStore:
         Detector name -> when its input files last changed (POSIX s, e.g. the weights file's
         mtime). A trial record without a fingerprint (written before they were recorded) is
         accepted for a detector that is not in it, or was written after that time.
+    identities
+        Detector name -> ``{"aliases": [...], "arithmetic": ...}``
+        (:func:`lunanet.sim.montecarlo.detector_identities`): trials recorded with one of the
+        aliases (older fingerprints of the same model) are this model's, and each trial saved
+        records the arithmetic that made it (``detector_arithmetic``), so a run resumed on
+        another kind of CPU says which trials came from which.
     lock
         Hold ``out_dir/.lock`` until :meth:`close` (a run that writes trials): taken before the
         config is read, so that two runs never both start in one folder; then the temporary
@@ -200,6 +206,7 @@ class RunStore:
     def __init__(self, out_dir: str | Path, config: ScenarioConfig, *,
                  fingerprints: Mapping[str, str] | None = None,
                  changed_at: Mapping[str, float | None] | None = None,
+                 identities: Mapping[str, Mapping[str, Any]] | None = None,
                  lock: bool | FolderLock = False) -> None:
         self.out_dir = Path(out_dir)
         self._lock: FolderLock | None = lock if isinstance(lock, FolderLock) else None
@@ -210,6 +217,7 @@ class RunStore:
             raise
         if lock is True:
             self._lock = self.folder_lock(self.out_dir).acquire()
+        self.identities = {str(k): dict(v) for k, v in (identities or {}).items()}
         try:
             self._open(config, fingerprints, changed_at)
         except BaseException:
@@ -385,6 +393,7 @@ class RunStore:
             "key": {"detector": key[0], "brightness": key[1], "seed": key[2]},
             "config_digest": self.digest,
             "detector_fingerprint": (self.fingerprints or {}).get(key[0]),
+            "detector_arithmetic": self.identities.get(key[0], {}).get("arithmetic"),
             "arrays_file": npz_path.name,
             "arrays_sha256": _sha256(npz_bytes),
             "scalars": scalars,
@@ -453,7 +462,8 @@ class RunStore:
                 return "its input files (weights) changed after trials written without a " \
                        "detector fingerprint"
             return None
-        if recorded != want:
+        aliases = self.identities.get(key[0], {}).get("aliases", ())
+        if recorded != want and recorded not in aliases:
             return f"fingerprint {str(recorded)[:12]}... of its trials, {want[:12]}... now"
         return None
 
