@@ -14,21 +14,18 @@ None of them sees 75-105 E or 150-180 E; the WAC test strip and the NAC images a
 
 Run from the repository root after `train_real3.py`'s and `train_real5_experiment.py`'s data
 sets exist under `.train/` (`LUNANET_REAL_DIR`, `LUNANET_DEM_DIR` as there):
-`N_WAC=440 N_REAL=240 python docs/recipes/gpu_pack.py`, then `du -sb .gpu` (with the tracked
+`N_WAC=440 N_REAL=240 python -m docs.recipes.gpu_pack`, then `du -sb .gpu` (with the tracked
 files, about 25 MiB since session 7, and any untracked file it must stay under 64 MiB).
 """
 
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
+from docs.recipes.train_real3 import wac_and_synthetic_sets
+from docs.recipes.train_real5_experiment import slope_albedo_sets
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from train_real3 import wac_and_synthetic_sets  # noqa: E402
-from train_real5_experiment import slope_albedo_sets  # noqa: E402
-
-from lunanet.detect.datasets import concat_datasets  # noqa: E402
+from lunanet.detect.datasets import concat_datasets
 
 
 def _slim(ds, what: str):

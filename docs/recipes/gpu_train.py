@@ -26,7 +26,7 @@ rasterio, pydantic or platformdirs, none of which this path imports):
 `run(command="PYTHONPATH=src LUNANET_CACHE_DIR=/tmp/lc PYTHONUNBUFFERED=1 python3
 docs/recipes/gpu_train.py 2>&1 | tee $OUT/run.log", carry=[".gpu"], timeout_s=600)`.
 A run-through on the CPU with tiny sizes (what session 7 tested):
-`SMOKE=1 OUT=/tmp/gpu_out python docs/recipes/gpu_train.py`.
+`SMOKE=1 OUT=/tmp/gpu_out python -m docs.recipes.gpu_train`.
 """
 
 import json

@@ -25,7 +25,7 @@ LU truth, rims >= 4 px) rendered at 120 and 500 m/px is at least the shipped wei
 
 Run from the repository root: ``LUNANET_REAL_DIR=<shared>/data/real
 DEM256=<folder with the 64 px/deg bands and the training 256 px/deg blocks>
-OUT=.train/lu8 python docs/recipes/train_lu8.py [--resume]``.
+OUT=.train/lu8 python -m docs.recipes.train_lu8 [--resume]``.
 """
 
 from __future__ import annotations

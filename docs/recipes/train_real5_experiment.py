@@ -15,18 +15,15 @@ this 0.48 M-parameter network on more real-terrain data do not move the WAC figu
 network trained for much longer (a GPU run) is what is left to try.
 
 Run from the repository root (`LUNANET_REAL_DIR`, `LUNANET_DEM_DIR` as for `train_real3.py`):
-`STEPS=2000 OUT=.train/real5 python docs/recipes/train_real5_experiment.py`.
+`STEPS=2000 OUT=.train/real5 python -m docs.recipes.train_real5_experiment`.
 """
 import os
-import sys
 
 import numpy as np
+from docs.recipes.train_real3 import wac_and_synthetic_sets
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from train_real3 import wac_and_synthetic_sets  # noqa: E402
-
-from lunanet.detect.datasets import concat_datasets  # noqa: E402
-from lunanet.detect.train import DatasetConfig, TrainConfig, build_dataset, train  # noqa: E402
+from lunanet.detect.datasets import concat_datasets
+from lunanet.detect.train import DatasetConfig, TrainConfig, build_dataset, train
 
 STEPS = int(os.environ.get("STEPS", "2000"))
 CROP = int(os.environ.get("CROP", "128"))

@@ -14,20 +14,18 @@ Validation (best checkpoint, then threshold): the 64 WAC validation-region frame
 strip and the NAC test images are not read.
 
 Run from the repository root (`LUNANET_REAL_DIR`, `LUNANET_DEM_DIR` as for `train_real3.py`):
-`STEPS=14000 OUT=.train/real6 python docs/recipes/train_real6.py [--resume]`.
+`STEPS=14000 OUT=.train/real6 python -m docs.recipes.train_real6 [--resume]`.
 """
 
 import os
 import sys
 
 import numpy as np
+from docs.recipes.train_real3 import wac_and_synthetic_sets
+from docs.recipes.train_real5_experiment import slope_albedo_sets
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from train_real3 import wac_and_synthetic_sets  # noqa: E402
-from train_real5_experiment import slope_albedo_sets  # noqa: E402
-
-from lunanet.detect.datasets import concat_datasets  # noqa: E402
-from lunanet.detect.train import TrainConfig, train  # noqa: E402
+from lunanet.detect.datasets import concat_datasets
+from lunanet.detect.train import TrainConfig, train
 
 STEPS = int(os.environ.get("STEPS", "14000"))
 

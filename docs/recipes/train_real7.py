@@ -15,16 +15,15 @@ Validation (best checkpoint, then threshold): the 64 WAC validation-region frame
 strip and the NAC test images are not read.
 
 Run from the repository root (`LUNANET_REAL_DIR`, `LUNANET_DEM_DIR` as for `train_real3.py`):
-`OUT=.train/real7 python docs/recipes/train_real7.py [--resume]`.
+`OUT=.train/real7 python -m docs.recipes.train_real7 [--resume]`.
 """
 
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from train_real6 import real6_mix  # noqa: E402
+from docs.recipes.train_real6 import real6_mix
 
-from lunanet.detect.train import TrainConfig, train  # noqa: E402
+from lunanet.detect.train import TrainConfig, train
 
 STEPS = int(os.environ.get("STEPS", "5000"))
 CROP = int(os.environ.get("CROP", "192"))
