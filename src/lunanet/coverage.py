@@ -53,15 +53,28 @@ where a frame sees the most."""
 
 
 def world_kind(world: Any) -> str:
-    """``"real"`` or ``"synthetic"``: the ``kind`` of a world object (``"synthetic"`` when it
-    has none, as for worlds made before the switch)."""
+    """``"real"``, ``"synthetic"`` or ``"wac"``: the ``kind`` of a world object
+    (``"synthetic"`` when it has none, as for worlds made before the switch)."""
     return str(getattr(world, "kind", "synthetic"))
 
 
+def _is_real_surface(world: Any) -> bool:
+    from lunanet.world import is_real_surface
+
+    return is_real_surface(world_kind(world))
+
+
 def _terrain_boxes(world: Any) -> list[Box] | None:
-    if world_kind(world) != "real":
+    if not _is_real_surface(world):
         return None
-    return [tuple(float(v) for v in b) for b in world.dem.bounds_deg()]
+    boxes = [tuple(float(v) for v in b) for b in world.dem.bounds_deg()]
+    if world_kind(world) == "wac":  # real pixels: the mosaic must cover too
+        boxes = _intersect(boxes, _mosaic_boxes(world))
+    return boxes
+
+
+def _mosaic_boxes(world: Any) -> list[Box]:
+    return [tuple(float(v) for v in b) for b in world.mosaic.bounds_deg()]
 
 
 def _map_boxes(world: Any) -> list[Box] | None:
@@ -128,8 +141,10 @@ def world_info(world: Any) -> dict[str, Any]:
                 "craters": len(cat), "data_dir": cat.data_dir, "data_source": cat.data_source}
     if info is not None:
         out["map"] = info
-    if kind == "real":
+    if _is_real_surface(world):
         out["terrain"] = world.dem.info()
+    if kind == "wac":
+        out["imagery"] = {**world.mosaic.info(), "track_region": world.track_region}
     return out
 
 
@@ -232,10 +247,23 @@ def require_covered(world: Any, pose: Pose, camera: Camera) -> None:
         if len(lat) and not np.all(inside_coverage(lat, lon, _map_boxes(world))):
             bad = ~inside_coverage(lat, lon, _map_boxes(world))
             chart.require(lat[bad], lon[bad])
-        if world_kind(world) != "real":
+        if not _is_real_surface(world):
             return
-    boxes = _terrain_boxes(world)
     lat, lon, alt = moon.vector_to_latlon(np.asarray(pose.position, dtype=float))
+    if world_kind(world) == "wac":
+        glat, glon = frame_ground_latlon(pose, camera)
+        if not np.all(inside_coverage(glat, glon, _mosaic_boxes(world))):
+            m = world.mosaic
+            shown = ", ".join(f"lat {b[0]:g}..{b[1]:g} lon {b[2]:g}..{b[3]:g}"
+                              for b in _mosaic_boxes(world))
+            raise ConfigError(
+                f"the WAC mosaic ({m.source}: {m.directory}) does not cover the ground seen "
+                f"from lat {float(np.degrees(lat)):.4g} deg, lon {float(np.degrees(lon)):.4g} "
+                f"deg, {float(alt) / 1e3:.4g} km; it covers {shown} (deg); a frame leaving "
+                "the mosaic is refused, not filled: choose a place (or a lower altitude) "
+                "inside it, or point --wac-dir / LUNANET_WAC_DIR at a mosaic that covers it"
+            )
+    boxes = [tuple(float(v) for v in b) for b in world.dem.bounds_deg()]
     info = world.dem.info()
     shown = ", ".join(f"lat {b[0]:g}..{b[1]:g} lon {b[2]:g}..{b[3]:g}" for b in boxes[:6])
     if len(boxes) > 6:

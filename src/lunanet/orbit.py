@@ -352,6 +352,7 @@ def sample_initial_conditions(
     duration_s: float = 300.0,
     coverage: Sequence[Sequence[float]] | None = None,
     margin_deg: float = 0.0,
+    track_coverage: Sequence[Sequence[float]] | None = None,
 ) -> InitialConditions:
     """Random near-circular orbit whose ground track stays within ``±max_abs_lat_deg``.
 
@@ -383,6 +384,11 @@ def sample_initial_conditions(
         latitude-band sampler alone, unchanged).
     margin_deg : float
         Footprint half-width kept inside the coverage around every track point, degrees of arc.
+    track_coverage : sequence of (lat_min, lat_max, lon_min, lon_max), optional
+        With ``coverage``: boxes the ground track itself (no margin) must also stay in, e.g.
+        the WAC test strip for the wac world, whose footprints may reach beyond it into the
+        rest of the mosaic; the track middles are then drawn in these boxes. ``None``: no
+        such limit (the draws are unchanged).
 
     Raises
     ------
@@ -394,7 +400,10 @@ def sample_initial_conditions(
     if not (5.0 <= lo <= hi):
         raise GeometryError(f"alt_km_range must be increasing and above 5 km; got {alt_km_range}")
     if coverage is not None:
-        return _sample_covered(rng, lo, hi, max_abs_lat_deg, duration_s, coverage, margin_deg)
+        return _sample_covered(rng, lo, hi, max_abs_lat_deg, duration_s, coverage, margin_deg,
+                               track_coverage)
+    if track_coverage is not None:
+        raise GeometryError("track_coverage needs coverage (the boxes the footprints stay in)")
     limit = np.radians(max_abs_lat_deg)
     for _ in range(10_000):
         alt = rng.uniform(lo, hi)
@@ -412,8 +421,10 @@ def sample_initial_conditions(
     )
 
 
-def _sample_covered(rng, lo, hi, max_abs_lat_deg, duration_s, coverage, margin_deg):
+def _sample_covered(rng, lo, hi, max_abs_lat_deg, duration_s, coverage, margin_deg,
+                    track_coverage=None):
     boxes = _check_boxes(coverage)
+    track = None if track_coverage is None else _check_boxes(track_coverage)
     if not (np.isfinite(margin_deg) and margin_deg >= 0):
         raise GeometryError(f"margin_deg must be a finite number >= 0; got {margin_deg}")
     if not (np.isfinite(duration_s) and duration_s >= 0):
@@ -421,9 +432,10 @@ def _sample_covered(rng, lo, hi, max_abs_lat_deg, duration_s, coverage, margin_d
     band = float(max_abs_lat_deg)
     # Boxes clipped to the latitude band and shrunk by the margin in latitude: a track middle
     # outside them cannot pass, so none is drawn there.
-    s0 = np.sin(np.radians(np.clip(np.maximum(boxes[:, 0] + margin_deg, -band), -90, 90)))
-    s1 = np.sin(np.radians(np.clip(np.minimum(boxes[:, 1] - margin_deg, band), -90, 90)))
-    area = np.maximum(s1 - s0, 0.0) * (boxes[:, 3] - boxes[:, 2])
+    mid = boxes if track is None else track  # where the track middles are drawn
+    s0 = np.sin(np.radians(np.clip(np.maximum(mid[:, 0] + margin_deg, -band), -90, 90)))
+    s1 = np.sin(np.radians(np.clip(np.minimum(mid[:, 1] - margin_deg, band), -90, 90)))
+    area = np.maximum(s1 - s0, 0.0) * (mid[:, 3] - mid[:, 2])
     n_mean_max = np.sqrt(moon.GM_M3_S2 / (moon.RADIUS_M + lo * 1e3) ** 3)
     n_track = max(16, int(np.ceil(n_mean_max * duration_s / _TRACK_STEP_RAD)) + 1)
     t = np.linspace(0.0, float(duration_s), n_track)
@@ -431,9 +443,9 @@ def _sample_covered(rng, lo, hi, max_abs_lat_deg, duration_s, coverage, margin_d
     if area.sum() > 0:
         p_box = area / area.sum()
         for _ in range(_MAX_BATCHES):
-            k = rng.choice(len(boxes), size=_BATCH, p=p_box)
+            k = rng.choice(len(mid), size=_BATCH, p=p_box)
             z = rng.uniform(s0[k], s1[k])
-            lon = rng.uniform(np.radians(boxes[k, 2]), np.radians(boxes[k, 3]))
+            lon = rng.uniform(np.radians(mid[k, 2]), np.radians(mid[k, 3]))
             heading = rng.uniform(0.0, 2 * np.pi, _BATCH)
             alt = rng.uniform(lo, hi, _BATCH)
             lat = np.arcsin(z)
@@ -444,20 +456,26 @@ def _sample_covered(rng, lo, hi, max_abs_lat_deg, duration_s, coverage, margin_d
             # The two ends first: most rejected tracks leave the coverage there (cheap).
             ends = np.degrees(tl[:, [0, -1]]), np.degrees(tn[:, [0, -1]])
             ok &= np.all(inside_coverage(*ends, boxes, margin_deg=margin_deg), axis=1)
+            if track is not None:
+                ok &= np.all(inside_coverage(*ends, track), axis=1)
             cand = np.flatnonzero(ok)
             if len(cand):
                 inside = inside_coverage(np.degrees(tl[cand]), np.degrees(tn[cand]), boxes,
                                          margin_deg=margin_deg)
+                if track is not None:
+                    inside &= inside_coverage(np.degrees(tl[cand]), np.degrees(tn[cand]), track)
                 good = cand[np.all(inside, axis=1)]
                 if len(good):
                     i = int(good[0])
                     return InitialConditions(float(alt[i]), float(inc[i]), float(raan[i]),
                                              float(u0[i]))
+    in_track = ("" if track is None else "with the track itself inside "
+                f"{[[round(float(v), 3) for v in b] for b in track]} ")
     raise GeometryError(
         f"no orbit at {lo:g}-{hi:g} km keeps its ground track of {duration_s:g} s "
         f"({arc_deg:.1f} deg of arc) plus the frame half-width of {margin_deg:.2f} deg inside "
         f"the terrain coverage {[[round(float(v), 3) for v in b] for b in boxes]} (deg: lat "
-        f"min, lat max, lon min, lon max) within ±{band:g} deg latitude "
+        f"min, lat max, lon min, lon max) within ±{band:g} deg latitude {in_track}"
         f"({_BATCH * _MAX_BATCHES} draws); a shorter trajectory, a lower altitude or a DEM "
         "covering more ground is needed"
     )

@@ -70,17 +70,46 @@ from lunanet.errors import ConfigError, GeometryError
 
 __all__ = [
     "MARIA",
+    "REAL_SURFACE_KINDS",
     "WORLD_KINDS",
     "RealWorld",
     "TrueCraters",
+    "WacWorld",
     "World",
     "default_world",
+    "is_real_surface",
     "make_world",
     "mare_fraction",
+    "noise_world_kind",
 ]
 
-WORLD_KINDS = ("real", "synthetic")
+WORLD_KINDS = ("real", "synthetic", "wac")
 """Names accepted by :func:`make_world` (and by ``--world`` / the scenario's ``world``)."""
+
+REAL_SURFACE_KINDS = ("real", "wac")
+"""World kinds whose surface is the real Moon (the GLD100 elevation model, the catalogs' real
+errors): ``"real"`` renders the DEM, ``"wac"`` shows the LROC WAC mosaic's pixels on it."""
+
+
+def is_real_surface(kind) -> bool:
+    """Whether a world kind (or a world object, by its ``kind``) has the real lunar surface:
+    the GLD100 DEM under it, catalog craters unperturbed (:data:`REAL_SURFACE_KINDS`)."""
+    if not isinstance(kind, str):
+        kind = getattr(kind, "kind", "synthetic")
+    return kind in REAL_SURFACE_KINDS
+
+
+def noise_world_kind(kind: str) -> str:
+    """The world kind whose measured noise figures and filter tuning a world of ``kind`` flies
+    with: its own for ``"real"`` and ``"synthetic"``; ``"real"`` for ``"wac"``.
+
+    Nothing is measured or tuned on the wac world (it flies over the WAC test strip, which is
+    for evaluation only). Its catalog error is the real world's by construction (the same
+    unperturbed catalogs over the same GLD100 terrain), so the real world's measured landmark
+    figures are the nearest measured ones; the detectors' centre noise on real pixels may
+    differ from that on rendered real terrain, which the wac world's results show.
+    """
+    return "real" if kind == "wac" else kind
 
 # Major maria as (name, centre lat deg, centre lon deg, diameter km), after the IAU Gazetteer
 # of Planetary Nomenclature; Oceanus Procellarum and Frigoris are irregular and are drawn as
@@ -750,20 +779,79 @@ class RealWorld(World):
         return (craters.catalog_id >= 0) & (2.0 * craters.radius_m >= self.truth_min_diameter_m)
 
 
-_REAL_WORLDS: OrderedDict[tuple[int, str], RealWorld] = OrderedDict()
+class WacWorld(RealWorld):
+    """The real Moon seen in real pixels: the LROC WAC mosaic over the GLD100 terrain.
+
+    As :class:`RealWorld` (the catalog craters unperturbed, the DEM the surface the camera's
+    rays meet), but the frames are resampled from the WAC global morphologic mosaic
+    (:mod:`lunanet.render.wac`) instead of rendered, so nothing is added below the DEM's
+    resolution (no background craters: uncatalogued craters are simply in the pixels, as on
+    the Moon) and the truth is the catalog's.
+
+    Parameters
+    ----------
+    catalog : CraterCatalog
+        The known craters (the crater map).
+    dem, dem_dir
+        As for :class:`RealWorld`.
+    mosaic : lunanet.render.mosaic.MosaicSet, optional
+        The WAC mosaic. ``None``: loaded on first use with
+        ``lunanet.render.wac.load_wac_mosaic(wac_dir)``.
+    wac_dir : str or os.PathLike, optional
+        Folder of the WAC GeoTIFFs when ``mosaic`` is not given (``None``: the usual search,
+        ``$LUNANET_WAC_DIR`` first, then the user cache).
+    seed : int
+        World seed (kept for the common interface; nothing random is drawn in this world).
+    track_region : str or None
+        The WAC region (:data:`lunanet.protocol.WAC_REGIONS`) the closed-loop ground tracks
+        stay inside: ``"test"`` (80-100 E, 35 S-35 N; default: this world is for evaluation),
+        or ``None``: anywhere the mosaic and the DEM cover. Frame footprints must in any case
+        lie inside the mosaic.
+
+    Notes
+    -----
+    The mosaic reader lives in the render stage (it reads GeoTIFFs through
+    :mod:`lunanet.render.mosaic`), so it is imported lazily, like the DEM's.
+    """
+
+    kind = "wac"
+
+    def __init__(self, catalog: CraterCatalog, *, dem=None, dem_dir=None, mosaic=None,
+                 wac_dir=None, seed: int = 0, track_region: str | None = "test") -> None:
+        if track_region is not None and track_region not in ("train", "val", "test"):
+            raise ConfigError(f"WacWorld track_region must be one of train, val, test or None; "
+                              f"got {track_region!r}")
+        super().__init__(catalog, dem=dem, dem_dir=dem_dir, seed=seed, background=False,
+                         copernican=False)
+        self.wac_dir = wac_dir
+        self.track_region = track_region
+        self._mosaic = mosaic
+
+    @property
+    def mosaic(self):
+        """The WAC mosaic (:class:`lunanet.render.mosaic.MosaicSet`; loaded on first use)."""
+        if self._mosaic is None:
+            from lunanet.render.wac import load_wac_mosaic  # render stage: see the class Notes
+
+            self._mosaic = load_wac_mosaic(self.wac_dir)
+        return self._mosaic
+
+
+_REAL_WORLDS: OrderedDict[tuple, RealWorld] = OrderedDict()
 """Real worlds made by :func:`make_world` from a DEM folder, by (seed, folder)."""
 
 
 def make_world(kind: str, *, seed: int = 0, dem_dir=None, dem=None,
-               map_name: str = DEFAULT_MAP, data_dir=None) -> World:
+               map_name: str = DEFAULT_MAP, data_dir=None, wac_dir=None) -> World:
     """The true world of a simulation, by name, on the crater map ``map_name``.
 
     Parameters
     ----------
-    kind : {"real", "synthetic"}
+    kind : {"real", "synthetic", "wac"}
         ``"real"``: :class:`RealWorld` on the GLD100 DEM (the default scenario's world);
         ``"synthetic"``: :func:`default_world` (catalog perturbed by the catalog error plus
-        background craters; needs no DEM, the fast default of unit tests).
+        background craters; needs no DEM, the fast default of unit tests); ``"wac"``:
+        :class:`WacWorld` (the LROC WAC mosaic's pixels on the GLD100 DEM; needs both).
     seed : int
         World seed (>= 0).
     dem_dir : str or os.PathLike, optional
@@ -777,6 +865,9 @@ def make_world(kind: str, *, seed: int = 0, dem_dir=None, dem=None,
         (LU1319381: 1 km) where the map covers.
     data_dir : path-like, optional
         Folder of the catalog and map files (``None``: the usual search).
+    wac_dir : path-like, optional
+        WAC mosaic folder for ``"wac"`` (``None``: ``$LUNANET_WAC_DIR``, then the user cache);
+        ignored otherwise.
 
     Returns
     -------
@@ -789,7 +880,8 @@ def make_world(kind: str, *, seed: int = 0, dem_dir=None, dem=None,
     ConfigError
         Unknown ``kind`` or bad seed.
     DataNotFoundError
-        ``"real"`` and no DEM found (the message lists where it looked).
+        ``"real"`` or ``"wac"`` and no DEM found, or ``"wac"`` and no WAC mosaic found (the
+        message lists where it looked).
     """
     name = kind.strip().lower() if isinstance(kind, str) else kind
     if name not in WORLD_KINDS:
@@ -801,16 +893,28 @@ def make_world(kind: str, *, seed: int = 0, dem_dir=None, dem=None,
         if catalog.map_name == DEFAULT_MAP and data_dir is None:
             return default_world(int(seed))
         return World(catalog, seed=int(seed))
+    if name == "wac":
+        from lunanet.render.wac import load_wac_mosaic  # render stage: see WacWorld's Notes
+
+        mosaic = load_wac_mosaic(wac_dir)  # first: a missing mosaic is named before the DEM
     if dem is not None:
+        if name == "wac":
+            return WacWorld(catalog, dem=dem, mosaic=mosaic, wac_dir=wac_dir, seed=int(seed))
         return RealWorld(catalog, dem=dem, seed=int(seed))
     # The DEM a None dem_dir means depends on $LUNANET_DEM_DIR at the time of the call.
     key = (int(seed), str(dem_dir) if dem_dir is not None else
            "$" + os.environ.get("LUNANET_DEM_DIR", ""), id(catalog))
+    if name == "wac":
+        key = (*key, "wac", id(mosaic))
     hit = _REAL_WORLDS.get(key)
     if hit is None or hit.catalog is not catalog:
         from lunanet.render.dem import load_dem  # render stage: see RealWorld's Notes
 
-        hit = RealWorld(catalog, dem=load_dem(dem_dir), dem_dir=dem_dir, seed=int(seed))
+        if name == "wac":
+            hit = WacWorld(catalog, dem=load_dem(dem_dir), dem_dir=dem_dir, mosaic=mosaic,
+                           wac_dir=wac_dir, seed=int(seed))
+        else:
+            hit = RealWorld(catalog, dem=load_dem(dem_dir), dem_dir=dem_dir, seed=int(seed))
         _REAL_WORLDS[key] = hit
         if len(_REAL_WORLDS) > 4:
             _REAL_WORLDS.popitem(last=False)

@@ -150,7 +150,9 @@ def render_radiance(
     world : World, optional
         The true world; ``None`` means ``default_world(0)``. A real-terrain world
         (:class:`lunanet.world.RealWorld`, ``world.kind == "real"``) is rendered by
-        :func:`lunanet.render.real.render_real_radiance` with the same options and result.
+        :func:`lunanet.render.real.render_real_radiance` with the same options and result;
+        a real-pixel world (:class:`lunanet.world.WacWorld`, ``"wac"``) by
+        :func:`lunanet.render.wac.render_wac_radiance` (the WAC mosaic on the DEM).
     seed : int
         Seed of the frame's stray-light gradient (veiling glare, up to ``stray_light`` of the
         reference radiance); the terrain itself depends only on the world and the pose.
@@ -174,6 +176,15 @@ def render_radiance(
     validate_view(pose, camera, sun, mask_width_px, mask_min_radius_px, mask_source)
     check_render_options(stray_light, roughness, truth_min_radius_px, seed)
     world = default_world(0) if world is None else world
+    if getattr(world, "kind", "synthetic") == "wac":
+        from lunanet.render.wac import render_wac_radiance  # lazy: it reads the WAC mosaic
+
+        return render_wac_radiance(
+            pose, camera, sun, world=world, seed=seed, mask_width_px=mask_width_px,
+            mask_min_radius_px=mask_min_radius_px, mask_source=mask_source,
+            truth_min_radius_px=truth_min_radius_px, stray_light=stray_light,
+            roughness=roughness,
+        )
     if getattr(world, "kind", "synthetic") == "real":
         from lunanet.render.real import render_real_radiance  # lazy: only real worlds need it
 

@@ -36,6 +36,7 @@ from lunanet.errors import DataNotFoundError, ImageError
 __all__ = [
     "MOON_CRS_WKT",
     "MosaicFrame",
+    "MosaicSet",
     "RADIUS_TOLERANCE_M",
     "RasterGeoref",
     "RasterReader",
@@ -130,7 +131,14 @@ def read_projection(ds) -> _Projection:
     )
 
 
-def _ground_latlon(camera: Camera, pose: Pose) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _ground_latlon(camera: Camera, pose: Pose, dem=None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    if dem is not None:
+        # Rays onto the terrain |p| = R + h: the real-terrain renderer's own intersection.
+        from lunanet.render.real import terrain_hits  # lazy: real.py is the DEM renderer
+
+        th = terrain_hits(pose, camera, dem)
+        return th.lat_deg, th.lon_deg, th.valid
     ys, xs = np.mgrid[0:camera.height, 0:camera.width].astype(float)
     rays = camera.pixel_rays(np.stack([xs, ys], axis=-1)) @ pose.R
     pts, hit = moon.ray_sphere(pose.position, rays, moon.RADIUS_M)
@@ -161,19 +169,30 @@ def mosaic_frame(
     *,
     band: int = 1,
     fill: float = 0.0,
+    dem=None,
+    prefilter_px: float = 0.0,
 ) -> MosaicFrame:
     """Resample a simple-cylindrical GeoTIFF (mosaic or DEM) into the frame of a camera.
 
     Parameters
     ----------
-    path : path-like
-        GeoTIFF file (geographic lon/lat or ``+proj=eqc`` on the lunar sphere).
+    path : path-like or MosaicSet
+        GeoTIFF file (geographic lon/lat or ``+proj=eqc`` on the lunar sphere), or a
+        :class:`MosaicSet` of files on one grid.
     pose, camera : Pose, Camera
-        The view. Each pixel takes the raster value at its ray's hit on the reference sphere.
+        The view. Each pixel takes the raster value at its ray's hit on the reference sphere,
+        or, with ``dem``, on the terrain.
     band : int
         Raster band (1-based).
     fill : float
         Value of pixels that are not valid.
+    dem : lunanet.render.dem.Dem, optional
+        Intersect the pixel rays with the surface ``|p| = R + h(lat, lon)`` of this elevation
+        model (:func:`lunanet.render.real.terrain_hits`, with height parallax) instead of the
+        1737.4 km sphere; pixels whose ray misses are not valid. The DEM must cover the frame
+        (:class:`~lunanet.errors.GeometryError` otherwise).
+    prefilter_px : float
+        Gaussian anti-aliasing sigma, raster pixels (see :func:`sample_latlon`).
 
     Returns
     -------
@@ -186,12 +205,15 @@ def mosaic_frame(
     ImageError
         Not georeferenced, not simple cylindrical, rotated, or no such band.
     """
-    lat, lon, hit = _ground_latlon(camera, pose)
-    values, valid, window = sample_latlon(path, lat, lon, hit, band=band, fill=fill)
+    lat, lon, hit = _ground_latlon(camera, pose, dem)
+    values, valid, window = sample_latlon(path, lat, lon, hit, band=band, fill=fill,
+                                          prefilter_px=prefilter_px)
     return MosaicFrame(values, valid, lat, lon, window)
 
 
-def _open(path: str | os.PathLike):
+def _open(path):
+    if isinstance(path, MosaicSet):
+        return path
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise DataNotFoundError(f"raster file {path} not found")
@@ -217,8 +239,9 @@ def sample_latlon(
 
     Parameters
     ----------
-    path : path-like
-        GeoTIFF (geographic lon/lat or ``+proj=eqc`` on the lunar sphere).
+    path : path-like or MosaicSet
+        GeoTIFF (geographic lon/lat or ``+proj=eqc`` on the lunar sphere), or a
+        :class:`MosaicSet` (files on one grid, read as one raster: no seam between them).
     lat_deg, lon_deg : numpy.ndarray, shape (H, W)
         Planetocentric latitude and east longitude of each sample, deg.
     hit : numpy.ndarray of bool, optional
@@ -755,3 +778,131 @@ def write_dem_geotiff(
     ) as ds:
         ds.write(a, 1)
         ds.update_tags(AREA_OR_POINT="Area", UNITS="m", **(tags or {}))
+
+
+class MosaicSet:
+    """Geographic GeoTIFFs on one pixel grid (e.g. adjacent regions of a mosaic) read as one
+    raster: :func:`sample_latlon`, :func:`mosaic_frame` and :func:`raster_pixel_m` accept it in
+    place of a file path, so a footprint that straddles two files is resampled across their
+    seam as one image, with no gap.
+
+    Parameters
+    ----------
+    files : sequence of path-like
+        GeoTIFFs, each checked with :func:`read_georef` (geographic lon/lat on the 1737.4 km
+        sphere, north up); all with the same pixel size, their origins whole pixels apart.
+    source : str
+        How the files were found (for :meth:`info`).
+    directory : path-like, optional
+        Their folder (for :meth:`info`).
+
+    Attributes
+    ----------
+    files : tuple of str
+    transform : affine.Affine
+        Geotransform of the union grid (north-west corner of its pixel (0, 0), pixel-is-area).
+    width, height : int
+        Size of the union grid, px; pixels no file covers read as NaN (not valid).
+
+    Raises
+    ------
+    ImageError
+        No file, a file that is not geographic, or files on different grids.
+    DataNotFoundError
+        A file does not exist.
+    """
+
+    count = 1
+    nodatavals = (float("nan"),)
+
+    def __init__(self, files, *, source: str = "explicit path", directory=None) -> None:
+        paths = [os.fspath(f) for f in files]
+        if not paths:
+            raise ImageError("a MosaicSet needs at least one GeoTIFF file; none given")
+        georefs = [read_georef(p) for p in paths]
+        g0 = georefs[0]
+        for g in georefs:
+            if g.projection != "longlat":
+                raise ImageError(f"{g.path} is in +proj=eqc; a mosaic set takes geographic "
+                                 "(lon/lat) GeoTIFFs only (warp it with gdalwarp -t_srs "
+                                 "'+proj=longlat +R=1737400')")
+            same = (abs(g.dlat_deg / g0.dlat_deg - 1) < 1e-9
+                    and abs(g.dlon_deg / g0.dlon_deg - 1) < 1e-9)
+            dr = (g0.lat_north_deg - g.lat_north_deg) / g0.dlat_deg
+            dc = (g.lon_west_deg - g0.lon_west_deg) / g0.dlon_deg
+            if not same or abs(dr - round(dr)) > 1e-3 or abs(dc - round(dc)) > 1e-3:
+                raise ImageError(
+                    f"{g.path} is not on the pixel grid of {g0.path} (pixel {g.dlon_deg:g} x "
+                    f"{g.dlat_deg:g} deg against {g0.dlon_deg:g} x {g0.dlat_deg:g}, or origins "
+                    "not whole pixels apart); a mosaic set's files must share one grid"
+                )
+        self.files = tuple(g.path for g in georefs)
+        self.source = source
+        self.directory = None if directory is None else os.fspath(directory)
+        self.name = self.directory or self.files[0]
+        self._georefs = georefs
+        self.dlat_deg, self.dlon_deg = g0.dlat_deg, g0.dlon_deg
+        self.lat_north_deg = max(g.lat_north_deg for g in georefs)
+        self.lon_west_deg = min(g.lon_west_deg for g in georefs)
+        self._offsets = [(int(round((self.lat_north_deg - g.lat_north_deg) / g0.dlat_deg)),
+                          int(round((g.lon_west_deg - self.lon_west_deg) / g0.dlon_deg)))
+                         for g in georefs]
+        self.height = max(r + g.height for (r, _), g in zip(self._offsets, georefs, strict=True))
+        self.width = max(c + g.width for (_, c), g in zip(self._offsets, georefs, strict=True))
+        self.transform = rasterio.Affine(self.dlon_deg, 0.0, self.lon_west_deg, 0.0,
+                                         -self.dlat_deg, self.lat_north_deg)
+        self.crs = rasterio.crs.CRS.from_wkt(MOON_CRS_WKT)
+        self._readers = [RasterReader(g) for g in georefs]
+
+    def __repr__(self) -> str:
+        names = ", ".join(os.path.basename(f) for f in self.files)
+        return f"MosaicSet({names}; {self.source})"
+
+    # the dataset protocol sample_latlon uses ------------------------------------------------
+    def __enter__(self) -> MosaicSet:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        return None  # the files stay open for the next frame (RasterReader reopens after fork)
+
+    def read(self, band: int, window: Window) -> np.ndarray:
+        """Rows and columns ``window`` of the union grid, float32, NaN where no file has a
+        value."""
+        r0, c0 = int(window.row_off), int(window.col_off)
+        h, w = int(window.height), int(window.width)
+        out = np.full((h, w), np.nan, dtype=np.float32)
+        for (ro, co), g, reader in zip(self._offsets, self._georefs, self._readers,
+                                       strict=True):
+            a0, a1 = max(r0, ro), min(r0 + h, ro + g.height)
+            b0, b1 = max(c0, co), min(c0 + w, co + g.width)
+            if a1 > a0 and b1 > b0:
+                out[a0 - r0:a1 - r0, b0 - c0:b1 - c0] = reader.read(a0 - ro, b0 - co,
+                                                                      a1 - a0, b1 - b0)
+        return out
+
+    # coverage ---------------------------------------------------------------------------------
+    def bounds_deg(self) -> list[tuple[float, float, float, float]]:
+        """``(lat_min, lat_max, lon_min, lon_max)`` of each file, deg."""
+        return [(g.lat_south_deg, g.lat_north_deg, g.lon_west_deg, g.lon_east_deg)
+                for g in self._georefs]
+
+    def covers(self, lat_deg, lon_deg) -> np.ndarray:
+        """Whether some file's area (pixel edges included) contains each point (deg)."""
+        lat, lon = np.broadcast_arrays(np.asarray(lat_deg, float), np.asarray(lon_deg, float))
+        out = np.zeros(lat.shape, dtype=bool)
+        with np.errstate(invalid="ignore"):
+            for a, b, c, d in self.bounds_deg():
+                out |= ((lat >= a) & (lat <= b)
+                        & (np.mod(lon - c, 360.0) <= d - c) & np.isfinite(lon))
+        return out
+
+    def info(self) -> dict:
+        """JSON-ready ``source``, ``dir``, ``files``, ``pixel_m``, ``bounds`` (deg)."""
+        return {"source": self.source, "dir": self.directory, "files": list(self.files),
+                "pixel_m": float(np.radians(self.dlat_deg) * moon.RADIUS_M),
+                "bounds": [list(b) for b in self.bounds_deg()]}
+
+    def close(self) -> None:
+        """Close the files (the next read reopens them)."""
+        for r in self._readers:
+            r.close()

@@ -128,7 +128,6 @@ from lunanet import moon
 from lunanet.camera import Camera, Pose, project_craters, project_points
 from lunanet.errors import ConfigError, GeometryError
 from lunanet.render import surface as _sf
-from lunanet.render.mask import draw_rings
 from lunanet.render.photometry import Sun, sun_vector
 from lunanet.render.terrain import REACH, TriplanarSampler, crater_morphometry, noise_texture
 from lunanet.world import RealWorld, TrueCraters, mare_fraction
@@ -954,22 +953,10 @@ def render_real_radiance(
     else:
         bg_t = bg
     allc = TrueCraters.concatenate([cat_t, bg_t])
-    ell = project_craters(camera, pose, allc.center_m, allc.radius_m)
-    with np.errstate(invalid="ignore"):
-        mean_r = np.sqrt(ell[:, 2] * ell[:, 3])
-        inside = (
-            (ell[:, 0] >= -0.5) & (ell[:, 0] <= w - 0.5)
-            & (ell[:, 1] >= -0.5) & (ell[:, 1] <= h - 0.5)
-        )
-        sel = np.isfinite(mean_r) & inside & (mean_r >= truth_min_radius_px)
-        ring = np.isfinite(mean_r) & (mean_r >= mask_min_radius_px)
-    if mask_source == "catalog":
-        ring &= allc.catalog_id >= 0
-    truth = _sf.FrameTruth(
-        ell[sel], allc.catalog_id[sel].copy(), allc.center_m[sel].copy(),
-        allc.radius_m[sel].copy(),
-    )
-    mask = draw_rings((h, w), ell[ring], width_px=int(mask_width_px))
+    truth, mask = _sf.truth_and_mask(
+        allc, camera, pose, truth_min_radius_px=truth_min_radius_px,
+        mask_min_radius_px=mask_min_radius_px, mask_source=mask_source,
+        mask_width_px=mask_width_px)
     return _sf.Radiance(
         radiance=radiance,
         mask=mask,

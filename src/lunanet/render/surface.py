@@ -55,6 +55,7 @@ __all__ = [
     "roughness_relief",
     "shade",
     "slope_albedo",
+    "truth_and_mask",
     "upsample",
     "validate_view",
 ]
@@ -658,3 +659,44 @@ def albedo_map(tri: TriplanarSampler, mare, gsd, shape):
         var += upsample(sub, stride, shape)
     base = (ALBEDO_HIGHLAND + (ALBEDO_MARE - ALBEDO_HIGHLAND) * mare).astype(np.float32)
     return base * var
+
+
+def truth_and_mask(craters, camera: Camera, pose: Pose, *, truth_min_radius_px: float,
+                   mask_min_radius_px: float, mask_source: str, mask_width_px: int
+                   ) -> tuple[FrameTruth, np.ndarray]:
+    """The truth and ring mask of a frame from its true rim circles (the real-terrain and
+    WAC renderers; circles already at their terrain height).
+
+    A crater is in the truth when the centre of its projected ellipse is inside the image and
+    its mean radius ``sqrt(a b)`` is at least ``truth_min_radius_px``; rings are drawn for
+    ellipses of mean radius at least ``mask_min_radius_px`` (catalog craters only with
+    ``mask_source="catalog"``).
+
+    Parameters
+    ----------
+    craters : lunanet.world.TrueCraters
+        Rim circles (MCMF centres, m; radii, m).
+    camera, pose : Camera, Pose
+    truth_min_radius_px, mask_min_radius_px, mask_source, mask_width_px
+        As for :func:`lunanet.render.render_radiance`.
+    """
+    from lunanet.render.mask import draw_rings
+
+    h, w = camera.height, camera.width
+    ell = project_craters(camera, pose, craters.center_m, craters.radius_m)
+    with np.errstate(invalid="ignore"):
+        mean_r = np.sqrt(ell[:, 2] * ell[:, 3])
+        inside = (
+            (ell[:, 0] >= -0.5) & (ell[:, 0] <= w - 0.5)
+            & (ell[:, 1] >= -0.5) & (ell[:, 1] <= h - 0.5)
+        )
+        sel = np.isfinite(mean_r) & inside & (mean_r >= truth_min_radius_px)
+        ring = np.isfinite(mean_r) & (mean_r >= mask_min_radius_px)
+    if mask_source == "catalog":
+        ring &= craters.catalog_id >= 0
+    truth = FrameTruth(
+        ell[sel], craters.catalog_id[sel].copy(), craters.center_m[sel].copy(),
+        craters.radius_m[sel].copy(),
+    )
+    mask = draw_rings((h, w), ell[ring], width_px=int(mask_width_px))
+    return truth, mask

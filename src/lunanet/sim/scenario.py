@@ -68,13 +68,18 @@ __all__ = [
     "SourceErrorConfig",
     "SunConfig",
     "MAX_DT_S",
+    "WAC_ALT_KM",
     "WORLD_KINDS",
     "WorldConfig",
     "load_config",
 ]
 
-WORLD_KINDS = ("real", "synthetic")
+WORLD_KINDS = ("real", "synthetic", "wac")
 INIT_KINDS = ("truth", "perturbed", "lost")
+
+WAC_ALT_KM = 350.0
+"""Default altitude of the wac world, km (both ends of ``[orbit]`` when the scenario names none):
+a 256 px, 70 deg frame then has ~1.9 km pixels, the WAC mosaic's own (0.0625 deg = 1.895 km)."""
 
 MAX_DT_S = 60.0
 """Longest accepted time between frames, s (``dt_s``; the navigator's own limit,
@@ -136,13 +141,18 @@ class WorldConfig(_Model):
     """The simulated true world: which one, and (synthetic) catalog error and background.
 
     ``kind`` is ``"real"`` (GLD100 terrain; ``dem_dir`` names the DEM folder, ``None`` the
-    usual search) or ``"synthetic"``; ``seed`` seeds the world's random parts (the sub-DEM
-    craters of the real world). ``position_sigma_m``, ``diameter_sigma_frac`` and
-    ``background`` shape the synthetic world; the real world uses ``background`` only.
+    usual search), ``"synthetic"``, or ``"wac"`` (real pixels: the LROC WAC mosaic on the
+    GLD100 terrain, :class:`lunanet.world.WacWorld`; ``wac_dir`` names the mosaic folder,
+    ``None`` the usual search: ``$LUNANET_WAC_DIR``, then the user cache; its ground tracks stay
+    inside the WAC test strip and its default altitude is :data:`WAC_ALT_KM`); ``seed`` seeds
+    the world's random parts (the sub-DEM craters of the real world). ``position_sigma_m``,
+    ``diameter_sigma_frac`` and ``background`` shape the synthetic world; the real world uses
+    ``background`` only, the wac world none of them.
     """
 
-    kind: Literal["real", "synthetic"] = "real"
+    kind: Literal["real", "synthetic", "wac"] = "real"
     dem_dir: str | None = None
+    wac_dir: str | None = None
     seed: int = Field(0, ge=0)
     position_sigma_m: float = _finite(100.0, ge=0.0)
     diameter_sigma_frac: float = _finite(0.05, ge=0.0, lt=0.5)
@@ -274,6 +284,7 @@ class FilterConfig(_Model):
                 return entry.model()
         from lunanet.nav.noise import MEASURED_REAL_CATALOG_ERROR, landmark_model
 
+        world_kind = _noise_kind(world_kind)
         if world_kind == "real" and detector in MEASURED_REAL_CATALOG_ERROR:
             return MEASURED_REAL_CATALOG_ERROR[detector]
         if world_kind == "synthetic" and detector in DETECTOR_NAMES:
@@ -289,6 +300,7 @@ class FilterConfig(_Model):
         built-in default). ``match``: the ``[match]`` section (its ``diameter_sigma_frac``)."""
         from lunanet.nav.noise import NoiseFigures
 
+        world_kind = _noise_kind(world_kind)
         measured = _measured(detector, world_kind) if detector in DETECTOR_NAMES else None
         where = f"measured {detector}/{world_kind} (lunanet/detect/weights/measured_noise.json)"
         if detector == "truth":
@@ -337,6 +349,7 @@ class FilterConfig(_Model):
         else 1); records where each came from in ``sources``."""
         from lunanet.detect.registry import filter_tuning
 
+        world_kind = _noise_kind(world_kind)
         tuned = filter_tuning(detector, world_kind) if detector in DETECTOR_NAMES else None
         out = {}
         for name in ("pixel_sigma_factor", "catalog_error_factor"):
@@ -380,6 +393,17 @@ class FilterConfig(_Model):
 
 DEFAULT_DIAMETER_SIGMA_FRAC = 0.10
 """The matcher's relative diameter error where neither ``[match]`` nor a measurement gives one."""
+
+
+def _noise_kind(world_kind: str) -> str:
+    """The world kind whose measured figures a world flies with: the wac world the real
+    world's (:func:`lunanet.world.noise_world_kind` says why); imported lazily, as importing
+    :mod:`lunanet.world` here would pull the catalog into ``import lunanet.sim.scenario``."""
+    if world_kind == "wac":
+        from lunanet.world import noise_world_kind
+
+        return noise_world_kind(world_kind)
+    return world_kind
 
 
 def _measured(detector: str | None, world_kind: str) -> dict | None:
@@ -603,6 +627,21 @@ class ScenarioConfig(_Model):
             return self.recovery.enabled
         return self.init == "lost" or self.faults.enabled
 
+    @model_validator(mode="before")
+    @classmethod
+    def _wac_altitude(cls, data):
+        # The wac world's default altitude (WAC_ALT_KM) where [orbit] names none.
+        if not isinstance(data, dict):
+            return data
+        w = data.get("world")
+        kind = (w.strip().lower() if isinstance(w, str) else
+                w.get("kind") if isinstance(w, dict) else getattr(w, "kind", None))
+        orbit = data.get("orbit", {})
+        if kind == "wac" and isinstance(orbit, dict):
+            orbit = {"alt_km_min": WAC_ALT_KM, "alt_km_max": WAC_ALT_KM, **orbit}
+            data = {**data, "orbit": orbit}
+        return data
+
     @field_validator("world", mode="before")
     @classmethod
     def _world_shorthand(cls, v):
@@ -735,7 +774,7 @@ def _paths_from_file(data: dict, path: Path) -> None:
     against the TOML's own folder, as a config file's paths are meant (``~`` expanded), not
     against the current directory."""
     base = path.expanduser().absolute().parent
-    for section, key in (("world", "dem_dir"), ("map", "data_dir")):
+    for section, key in (("world", "dem_dir"), ("world", "wac_dir"), ("map", "data_dir")):
         table = data.get(section)
         if isinstance(table, dict) and isinstance(table.get(key), str) and table[key].strip():
             q = Path(table[key]).expanduser()
@@ -747,8 +786,9 @@ def load_config(path: str | Path | None = None, *, missing_world_kind: str | Non
     """Load a :class:`ScenarioConfig` from TOML (or defaults), then apply non-None overrides.
 
     Overrides use top-level field names (``frames=60``, ``detectors=("lunanet",)``), plus
-    ``world="real" | "synthetic"`` (the world kind, kept with the file's other ``[world]``
-    settings) and ``dem_dir`` (the real world's DEM folder).
+    ``world="real" | "synthetic" | "wac"`` (the world kind, kept with the file's other
+    ``[world]`` settings), ``dem_dir`` (the real and wac worlds' DEM folder) and ``wac_dir``
+    (the wac world's mosaic folder).
     ``missing_world_kind`` is the world kind of a file that names none (``"synthetic"`` for
     run folders written before the world switch); ``None``: the default, ``"real"``.
     Relative ``[world] dem_dir`` and ``[map] data_dir`` in the file are read against the
@@ -779,6 +819,7 @@ def load_config(path: str | Path | None = None, *, missing_world_kind: str | Non
         world["kind"] = missing_world_kind
     kind = overrides.pop("world", None)
     dem_dir = overrides.pop("dem_dir", None)
+    wac_dir = overrides.pop("wac_dir", None)
     map_source = overrides.pop("map", None)
     if map_source is not None:
         from lunanet.catalog.maps import check_map_name
@@ -794,6 +835,8 @@ def load_config(path: str | Path | None = None, *, missing_world_kind: str | Non
         world["kind"] = kind.strip().lower()
     if dem_dir is not None:
         world["dem_dir"] = str(dem_dir)
+    if wac_dir is not None:
+        world["wac_dir"] = str(wac_dir)
     if world:
         data["world"] = world
     data.update({k: v for k, v in overrides.items() if v is not None})

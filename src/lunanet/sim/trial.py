@@ -94,12 +94,16 @@ _LOST_ALT = 8
 @lru_cache(maxsize=4)
 def _world(kind: str, seed: int, position_sigma_m: float, diameter_sigma_frac: float,
            background: bool, dem_dir: str | None, map_source: str = "head-povilaitis",
-           map_dir: str | None = None, env_dem_dir: str | None = None):
-    """``env_dem_dir``: ``$LUNANET_DEM_DIR`` when ``dem_dir`` is None, a key of the cache only
-    (the DEM search reads it itself)."""
+           map_dir: str | None = None, env_dem_dir: str | None = None,
+           wac_dir: str | None = None, env_wac_dir: str | None = None):
+    """``env_dem_dir`` / ``env_wac_dir``: ``$LUNANET_DEM_DIR`` / ``$LUNANET_WAC_DIR`` when
+    ``dem_dir`` / ``wac_dir`` is None, keys of the cache only (the searches read them)."""
     from lunanet.world import World, make_world
 
     catalog = load_map(map_source, map_dir)
+    if kind == "wac":
+        return make_world("wac", seed=seed, dem_dir=dem_dir, map_name=map_source,
+                          data_dir=map_dir, wac_dir=wac_dir)
     if kind == "real":
         world = make_world("real", seed=seed, dem_dir=dem_dir, map_name=map_source,
                            data_dir=map_dir)
@@ -118,6 +122,18 @@ def _world(kind: str, seed: int, position_sigma_m: float, diameter_sigma_frac: f
     )
 
 
+def _track_boxes(world) -> list[tuple[float, float, float, float]] | None:
+    """The boxes a world's ground tracks themselves stay in: the wac world's WAC region
+    (:data:`lunanet.protocol.WAC_REGIONS`, ``world.track_region``); None for the others."""
+    region = getattr(world, "track_region", None) if getattr(world, "kind", None) == "wac" else None
+    if region is None:
+        return None
+    from lunanet.protocol import WAC_REGIONS
+
+    _, lon0, lon1, lat0, lat1 = WAC_REGIONS[region]
+    return [(lat0, lat1, lon0, lon1)]
+
+
 def scenario_world(config: ScenarioConfig):
     """The true world of a scenario (``config.world``), cached per process.
 
@@ -134,6 +150,13 @@ def scenario_world(config: ScenarioConfig):
     # The cache key names the DEM the world will be made of: a changed $LUNANET_DEM_DIR is
     # another world, not the one cached under "no dem_dir".
     env_dem = os.environ.get(ENV_DEM_DIR) if w.dem_dir is None else None
+    if w.kind == "wac":
+        from lunanet.render.wac import ENV_WAC_DIR
+
+        env_wac = os.environ.get(ENV_WAC_DIR) if w.wac_dir is None else None
+        return _world(w.kind, w.seed, w.position_sigma_m, w.diameter_sigma_frac, w.background,
+                      w.dem_dir, config.map.source, config.map.data_dir, env_dem, w.wac_dir,
+                      env_wac)
     return _world(w.kind, w.seed, w.position_sigma_m, w.diameter_sigma_frac, w.background,
                   w.dem_dir, config.map.source, config.map.data_dir, env_dem)
 
@@ -141,14 +164,17 @@ def scenario_world(config: ScenarioConfig):
 def navigation_catalog(world) -> CraterCatalog:
     """The catalog the navigator flies with in ``world``.
 
-    Real world (``world.kind == "real"``): the world's catalog with every rim circle at its
+    Real world (``world.kind == "real"``, and the wac world on the same terrain): the world's
+    catalog with every rim circle at its
     DEM rim height (:func:`lunanet.catalog.catalog.catalog_on_dem` on ``world.dem``, computed
     once per catalog and DEM in the process: measured 2.0 s for the 24,520 craters on the
     full GLD100 with its files in the OS cache, 1.2 s with the DEM's windows already read).
     Synthetic world: the world's map (:func:`lunanet.catalog.load_map`) unchanged (on the
     sphere, where that world's craters are).
     """
-    if getattr(world, "kind", "synthetic") == "real":
+    from lunanet.world import is_real_surface
+
+    if is_real_surface(world):
         return catalog_on_dem(world.catalog, world.dem)
     return world.catalog
 
@@ -262,6 +288,9 @@ class TrajectorySetup:
             # +2 km: J2 makes the near-circular orbit breathe by well under a kilometre.
             kwargs = {"coverage": coverage,
                       "margin_deg": footprint_margin_deg(self.camera, c.orbit.alt_km_max + 2.0)}
+        track = _track_boxes(self.world)
+        if track is not None:
+            kwargs["track_coverage"] = track
         try:
             ic = sample_initial_conditions(
                 np.random.default_rng([seed, _ORBIT]),
@@ -273,6 +302,12 @@ class TrajectorySetup:
         except GeometryError as exc:
             if coverage is None:
                 raise
+            if track is not None:
+                raise ConfigError(
+                    f"the wac world has no such trajectory: {exc}; its ground tracks stay "
+                    f"inside the WAC {self.world.track_region} region and every frame inside "
+                    "the mosaic: use fewer frames or a lower altitude ([orbit] alt_km_min / "
+                    "alt_km_max)") from None
             info = self.world.dem.info()
             raise ConfigError(
                 f"the real world's DEM ({info['source']}, {len(info['files'])} file(s)) is too "
@@ -285,6 +320,10 @@ class TrajectorySetup:
         rs = np.random.default_rng([seed, _SUN])
         el = np.radians(rs.uniform(c.sun.elevation_deg_min, c.sun.elevation_deg_max))
         az = np.radians(rs.uniform(0.0, 360.0))
+        if getattr(self.world, "kind", None) == "wac":  # the mosaic's own lighting (drawn above all the same)
+            from lunanet.render.wac import WAC_SUN_AZIMUTH_DEG
+
+            az = np.radians(WAC_SUN_AZIMUTH_DEG)
         mid = self.trajectory.position[c.frames // 2]
         lat, lon, _ = moon.vector_to_latlon(mid)
         east, north, up = moon.enu_frame(lat, lon)
@@ -294,6 +333,11 @@ class TrajectorySetup:
             nadir_pose(p, v)
             for p, v in zip(self.trajectory.position, self.trajectory.velocity, strict=True)
         ]
+        if getattr(self.world, "kind", None) == "wac":  # every footprint on the mosaic, before anything is flown
+            from lunanet.coverage import require_covered
+
+            for pose in self.poses:
+                require_covered(self.world, pose, self.camera)
         ri = np.random.default_rng([seed, _IMU])
         self.accel_measured = self.trajectory.acceleration + ri.normal(
             0.0, c.filter.accel_sigma_m_s2, self.trajectory.acceleration.shape

@@ -89,7 +89,9 @@ def synthetic_truth(world: Any, camera: cm.Camera, pose: cm.Pose, *,
     up, half = footprint_cone(camera, pose)
     gsd = camera.ground_sample_m(pose.altitude_m)
     tc = world.craters_in_cone(up, half * 1.05, min_radius_m=0.5 * min_radius_px * gsd)
-    if getattr(world, "kind", None) == "real":
+    from lunanet.world import is_real_surface
+
+    if is_real_surface(world):
         tc = _on_terrain(world, tc)
     ell = cm.project_craters(camera, pose, tc.center_m, tc.radius_m)
     ok = np.isfinite(ell[:, 0])
