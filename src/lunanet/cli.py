@@ -70,6 +70,12 @@ FlipsOpt = typer.Option(None, "--flips", help="LunaNet test-time flip averaging:
                         "network passes per image (default: the detector's).")
 WorldOpt = typer.Option("real", "--world", help="real (GLD100 terrain: the DEM must cover "
                         "the place) or synthetic (catalog craters perturbed, fast).")
+WacWorldOpt = typer.Option("real", "--world", help="real (GLD100 terrain: the DEM must cover "
+                           "the place), synthetic (catalog craters perturbed, fast) or wac "
+                           "(real pixels: the LROC WAC mosaic on the GLD100 terrain, over the "
+                           "WAC test strip; evaluation only).")
+WacDirOpt = typer.Option(None, "--wac-dir", help="wac world: folder of the LROC WAC mosaic "
+                         "GeoTIFFs (default: $LUNANET_WAC_DIR, then the user cache).")
 DemDirOpt = typer.Option(None, "--dem-dir", help="Real world: DEM GeoTIFF or folder "
                          "(default: $LUNANET_DEM_DIR, the user cache, the region shipped in "
                          "the package).")
@@ -524,11 +530,11 @@ def evaluate_detector_cmd(
                              real_images=False, scales=_scales_opt(scales), flips=flips)
     from lunanet.catalog import DEFAULT_MAP, check_map_name
 
-    frames_world: Any = world
+    frames_world: Any = _world_kind(world)
     if check_map_name(map_name) != DEFAULT_MAP or data_dir is not None:
         from lunanet.world import make_world
 
-        frames_world = make_world(_world_kind(world), map_name=map_name, data_dir=data_dir)
+        frames_world = make_world(frames_world, map_name=map_name, data_dir=data_dir)
     result = evaluate(det, frames, seed, brightness, region=region,
                       alt_km_range=(alt_km_min, alt_km_max), give_sun=not estimate_sun,
                       progress=not quiet, world=frames_world)
@@ -590,14 +596,27 @@ def _csv(text: str | None, cast: type, option: str) -> tuple | None:
                            f"got {text!r}") from None
 
 
-def _world_kind(world: str) -> str:
-    """The ``--world`` value, checked: ``real`` or ``synthetic``."""
+def _world_kind(world: str, *, wac: bool = False) -> str:
+    """The ``--world`` value, checked: ``real`` or ``synthetic``, and ``wac`` where the
+    command takes it (``wac=True``: navigate, montecarlo, evaluate-matcher, render)."""
     from lunanet.world import WORLD_KINDS
 
     kind = world.strip().lower()
-    if kind not in WORLD_KINDS:
-        raise LunaNetError(f"--world takes one of {', '.join(WORLD_KINDS)}; got {world!r}")
+    accepted = [k for k in WORLD_KINDS if wac or k != "wac"]
+    if kind == "wac" and not wac:
+        raise LunaNetError("--world wac (real WAC pixels over the WAC test strip) is for "
+                           "evaluation: navigate, montecarlo, evaluate-matcher and render take "
+                           f"it, this command does not; accepted here: {', '.join(accepted)}")
+    if kind not in accepted:
+        raise LunaNetError(f"--world takes one of {', '.join(accepted)}; got {world!r}")
     return kind
+
+
+def _check_wac_dir(wac_dir: Path | None, kind: str) -> None:
+    """``--wac-dir`` only with the wac world (a mistyped ``--world`` would ignore it)."""
+    if wac_dir is not None and kind != "wac":
+        raise ConfigError(f"--wac-dir is the wac world's mosaic folder; this run's world is "
+                          f"{kind!r} (add --world wac, or leave --wac-dir out)")
 
 
 def _world_rows(info: dict[str, Any]) -> list[tuple[str, Any]]:
@@ -610,6 +629,9 @@ def _world_rows(info: dict[str, Any]) -> list[tuple[str, Any]]:
     if "terrain" in info:
         t = info["terrain"]
         rows.append(("terrain", f"{t['source']}: {', '.join(t['files'])}"))
+    if "imagery" in info:
+        t = info["imagery"]
+        rows.append(("imagery", f"WAC mosaic, {t['source']}: {t['dir']}"))
     return rows
 
 
@@ -770,9 +792,11 @@ def montecarlo_cmd(
                                          "address (tcp://host:port or host:port): run the "
                                          "trials there."),
     world: str | None = typer.Option(None, "--world", help="real (GLD100 terrain, ground "
-                                     "tracks kept on the DEM) or synthetic; default: the "
-                                     "config's world, else real."),
+                                     "tracks kept on the DEM), synthetic, or wac (real WAC "
+                                     "pixels, tracks over the WAC test strip, 350 km); "
+                                     "default: the config's world, else real."),
     dem_dir: Path | None = DemDirOpt,
+    wac_dir: Path | None = WacDirOpt,
     map_name: str | None = ConfigMapOpt,
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
@@ -786,8 +810,9 @@ def montecarlo_cmd(
                          frames=frames, detectors=_csv(detectors, str, "--detectors"),
                          brightness=_csv(brightness, float, "--brightness"), seed=seed,
                          init=init, other_brightness_trajectories=other_brightness_trajectories,
-                         world=None if world is None else _world_kind(world), dem_dir=dem_dir,
-                         map=map_name)
+                         world=None if world is None else _world_kind(world, wac=True),
+                         dem_dir=dem_dir, wac_dir=wac_dir, map=map_name)
+    _check_wac_dir(wac_dir, cfg.world.kind)
     _montecarlo_and_report(cfg, out, workers, scheduler, json_path, quiet)
 
 
@@ -843,8 +868,9 @@ def evaluate_matcher_cmd(
     truth_false_fraction: float = TruthFalseOpt,
     truth_drop_fraction: float = typer.Option(0.0, "--truth-drop-fraction", help="truth "
                                               "detector: share of true rims dropped."),
-    world: str = WorldOpt,
+    world: str = WacWorldOpt,
     dem_dir: Path | None = DemDirOpt,
+    wac_dir: Path | None = WacDirOpt,
     map_name: str = MapOpt,
     data_dir: Path | None = DataDirOpt,
     json_path: Path | None = JsonOpt,
@@ -856,6 +882,8 @@ def evaluate_matcher_cmd(
     from lunanet.world import make_world
 
     preflight({"--json": json_path}, inputs=_dem_files(dem_dir))
+    kind = _world_kind(world, wac=True)
+    _check_wac_dir(wac_dir, kind)
 
     config = None if detection_sigma_px is None else MatchConfig(
         detection_sigma_px=detection_sigma_px)
@@ -864,8 +892,8 @@ def evaluate_matcher_cmd(
         brightness=brightness, source=source, region=region, config=config,
         calibrate_frames=calibrate_frames, truth_noise_px=truth_noise_px,
         truth_false_fraction=truth_false_fraction, truth_drop_fraction=truth_drop_fraction,
-        progress=not quiet, world=make_world(_world_kind(world), dem_dir=dem_dir,
-                                             map_name=map_name, data_dir=data_dir),
+        progress=not quiet, world=make_world(kind, dem_dir=dem_dir, map_name=map_name,
+                                             data_dir=data_dir, wac_dir=wac_dir),
     )
     write_json(json_path, payload)
     print_table([(k, "-" if payload[k] is None else payload[k]) for k in (
@@ -982,9 +1010,11 @@ def navigate_cmd(
     config: Path | None = typer.Option(None, "--config", help="Scenario TOML."),
     plot: Path | None = typer.Option(None, "--plot", help="Write the error plot to this PNG."),
     world: str | None = typer.Option(None, "--world", help="real (GLD100 terrain, the ground "
-                                     "track kept on the DEM) or synthetic; default: the "
-                                     "config's world, else real."),
+                                     "track kept on the DEM), synthetic, or wac (real WAC "
+                                     "pixels, the track over the WAC test strip, 350 km); "
+                                     "default: the config's world, else real."),
     dem_dir: Path | None = DemDirOpt,
+    wac_dir: Path | None = WacDirOpt,
     map_name: str | None = ConfigMapOpt,
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
@@ -1002,8 +1032,9 @@ def navigate_cmd(
                                   "detectors": "--detector", "brightness": "--brightness"},
                          frames=frames, init=init, detectors=(detector,),
                          brightness=(brightness,),
-                         world=None if world is None else _world_kind(world), dem_dir=dem_dir,
-                         map=map_name)
+                         world=None if world is None else _world_kind(world, wac=True),
+                         dem_dir=dem_dir, wac_dir=wac_dir, map=map_name)
+    _check_wac_dir(wac_dir, cfg.world.kind)
     info = trial_world_info(cfg)
     result = run_trial(cfg, detector, brightness, seed, progress=not quiet)
     if plot is not None:
@@ -1044,8 +1075,9 @@ def render_cmd(
                                   "clockwise from north (90: east)."),
     mask_width: int = typer.Option(1, "--mask-width", help="Ring width, px."),
     mask_source: str = typer.Option("all", "--mask-source", help="all or catalog."),
-    world: str = WorldOpt,
+    world: str = WacWorldOpt,
     dem_dir: Path | None = DemDirOpt,
+    wac_dir: Path | None = WacDirOpt,
     map_name: str = MapOpt,
     data_dir: Path | None = DataDirOpt,
     json_path: Path | None = JsonOpt,
@@ -1064,8 +1096,10 @@ def render_cmd(
                          mask_width_px=mask_width, option=_RENDER_OPTIONS)
     preflight({"--out": out, "--mask": mask, "--sheet": sheet, "--json": json_path},
               inputs=_dem_files(dem_dir), suffixes={"--out": png, "--mask": png, "--sheet": png})
-    true_world = make_world(_world_kind(world), dem_dir=dem_dir, map_name=map_name,
-                            data_dir=data_dir)
+    kind = _world_kind(world, wac=True)
+    _check_wac_dir(wac_dir, kind)
+    true_world = make_world(kind, dem_dir=dem_dir, map_name=map_name, data_dir=data_dir,
+                            wac_dir=wac_dir)
     camera = Camera()
     require_covered(true_world, pose_over(lat, lon, alt_km, heading), camera)
     payload = render_to_files(

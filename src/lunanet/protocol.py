@@ -289,6 +289,7 @@ def sample_frame_specs(
     coverage: Sequence[Sequence[float]] | None = None,
     margin_deg: float = 0.0,
     exclude_lon_deg: Sequence[tuple[float, float]] = (),
+    centre_coverage: Sequence[Sequence[float]] | None = None,
 ) -> list[FrameSpec]:
     """Draw ``n_frames`` poses on random orbits and suns, deterministically from ``seed``.
 
@@ -312,6 +313,11 @@ def sample_frame_specs(
         Footprint radius, degrees of arc.
     exclude_lon_deg : sequence of (lon_lo, lon_hi)
         East-longitude bands (deg) no footprint may touch (drawn again otherwise).
+    centre_coverage : sequence of (lat_min, lat_max, lon_min, lon_max), optional
+        With ``coverage``: boxes (deg) the frame centres themselves must lie in, in place of
+        the region's longitudes (the wac world's WAC test strip, whose footprints may reach
+        into the rest of the mosaic; :func:`frame_limits`); the centre longitude is drawn
+        uniformly over these boxes. ``None``: the region decides (the draws are unchanged).
 
     Raises
     ------
@@ -330,7 +336,9 @@ def sample_frame_specs(
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), _REGION_TAG[region]]))
     specs = []
     limited = coverage is not None or len(exclude_lon_deg) > 0
-    if coverage is not None and not _region_meets(region, coverage):
+    if centre_coverage is not None and coverage is None:
+        raise ConfigError("centre_coverage needs coverage (where the footprints may go)")
+    if coverage is not None and centre_coverage is None and not _region_meets(region, coverage):
         raise ConfigError(
             f"the world's terrain coverage {_show_boxes(coverage)} (deg: lat min, lat max, lon "
             f"min, lon max) has no ground at the longitudes of region {region!r} "
@@ -341,9 +349,10 @@ def sample_frame_specs(
         for _ in range(MAX_DRAWS_PER_FRAME if limited else 1):
             ic = sample_initial_conditions(rng, alt_km_range=alt_km_range)
             r, v = circular_orbit_state(ic)
-            target = _target_lon(rng, region)
+            target = None if centre_coverage is not None else _target_lon(rng, region)
             if target is None and coverage is not None:
-                target = _covered_lon(rng, coverage)
+                target = _covered_lon(rng, coverage if centre_coverage is None
+                                      else centre_coverage)
             if target is not None:
                 _, lon, _ = moon.vector_to_latlon(r)
                 ic = replace(ic, raan=float(np.mod(ic.raan + np.radians(target) - lon,
@@ -351,7 +360,7 @@ def sample_frame_specs(
                 r, v = circular_orbit_state(ic)
             lat, lon, alt = moon.vector_to_latlon(r)
             if not limited or _footprint_allowed(np.degrees(lat), np.degrees(lon), coverage,
-                                                 margin_deg, exclude_lon_deg):
+                                                 margin_deg, exclude_lon_deg, centre_coverage):
                 break
         else:
             raise ConfigError(
@@ -463,8 +472,13 @@ def _show_boxes(coverage: Sequence[Sequence[float]] | None) -> str:
 
 def _footprint_allowed(lat_deg: float, lon_deg: float,
                        coverage: Sequence[Sequence[float]] | None, margin_deg: float,
-                       exclude_lon_deg: Sequence[tuple[float, float]]) -> bool:
-    """Whether a footprint disc is inside the coverage and off the excluded longitudes."""
+                       exclude_lon_deg: Sequence[tuple[float, float]],
+                       centre_coverage: Sequence[Sequence[float]] | None = None) -> bool:
+    """Whether a footprint disc is inside the coverage and off the excluded longitudes (and
+    its centre inside ``centre_coverage`` when given)."""
+    if centre_coverage is not None and not bool(inside_coverage(lat_deg, lon_deg,
+                                                                centre_coverage)):
+        return False
     if coverage is not None and not bool(inside_coverage(lat_deg, lon_deg, coverage,
                                                          margin_deg=margin_deg)):
         return False
@@ -482,9 +496,32 @@ def frame_limits(world: Any, camera: Camera, alt_km_max: float, region: str
 
     Real-world *training* frames (``region="train"``) also keep their footprint off
     :data:`TRAIN_EXCLUDED_LON_DEG`, since there the terrain is the test terrain.
+
+    The wac world (real pixels over the WAC test strip, for evaluation only) has no training
+    region: ``region="train"`` is refused; any other region means its track region (the WAC
+    test strip by default: ``centre_coverage``, footprints on the mosaic and the DEM).
+    ``alt_km_max`` is the highest altitude drawn (the wac world's callers pass
+    :data:`lunanet.world.WAC_ALT_KM`).
+
+    Raises
+    ------
+    ConfigError
+        ``region="train"`` in the wac world.
     """
     from lunanet.coverage import footprint_margin_deg, world_coverage
 
+    if getattr(world, "kind", None) == "wac":
+        if region == "train":
+            raise ConfigError(
+                "the wac world flies over the WAC test strip, for evaluation only: no training "
+                "or tuning frames (region 'train', calibration) are drawn on it; use --world "
+                "real for those")
+        out = {"coverage": world_coverage(world),
+               "margin_deg": footprint_margin_deg(camera, alt_km_max)}
+        if getattr(world, "track_region", None) is not None:
+            _, lon0, lon1, lat0, lat1 = WAC_REGIONS[world.track_region]
+            out["centre_coverage"] = [(lat0, lat1, lon0, lon1)]
+        return out
     coverage = world_coverage(world)
     if coverage is None:
         return {}

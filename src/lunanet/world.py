@@ -71,6 +71,7 @@ from lunanet.errors import ConfigError, GeometryError
 __all__ = [
     "MARIA",
     "REAL_SURFACE_KINDS",
+    "WAC_ALT_KM",
     "WORLD_KINDS",
     "RealWorld",
     "TrueCraters",
@@ -85,6 +86,11 @@ __all__ = [
 
 WORLD_KINDS = ("real", "synthetic", "wac")
 """Names accepted by :func:`make_world` (and by ``--world`` / the scenario's ``world``)."""
+
+WAC_ALT_KM = 350.0
+"""Default altitude of the wac world, km (the scenario's ``[orbit]`` when it names none, and
+the matcher evaluation's frames): a 256 px, 70 deg frame then has ~1.9 km pixels, the WAC
+mosaic's own (0.0625 deg = 1.895 km)."""
 
 REAL_SURFACE_KINDS = ("real", "wac")
 """World kinds whose surface is the real Moon (the GLD100 elevation model, the catalogs' real

@@ -246,6 +246,10 @@ def build_dataset(
     if ds is not None and ds.meta.get("config_key") == config.key():
         return ds
     cam = camera or Camera()
+    if config.world == "wac":
+        raise ConfigError("the wac world (real WAC pixels over the WAC test strip) is for "
+                          "evaluation only: no training data is rendered in it; use world "
+                          "'real' or 'synthetic'")
     world = make_world(config.world, seed=config.world_seed, dem_dir=config.dem_dir)
     if config.world == "synthetic" and not config.exclude_test_bands:
         specs = sample_training_specs(config.n_frames, config.seed, region="train", camera=cam,

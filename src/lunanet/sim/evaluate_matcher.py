@@ -402,8 +402,15 @@ def evaluate_matcher_sweep(
             source=source, world_seed=world_seed, world=world, camera=camera, catalog=catalog,
         )
     config = config or MatchConfig()
-    specs = sample_frame_specs(int(frames), int(seed), region=region,
-                               **frame_limits(world, camera, 120.0, region))
+    if getattr(world, "kind", None) == "wac":  # real pixels: at the wac world's altitude
+        from lunanet.world import WAC_ALT_KM
+
+        specs = sample_frame_specs(int(frames), int(seed), region=region,
+                                   alt_km_range=(WAC_ALT_KM, WAC_ALT_KM),
+                                   **frame_limits(world, camera, WAC_ALT_KM + 2.0, region))
+    else:
+        specs = sample_frame_specs(int(frames), int(seed), region=region,
+                                   **frame_limits(world, camera, 120.0, region))
     n_err = len(errors)
     totals: list[dict[str, int]] = [{} for _ in errors]
     methods = [{"ransac": 0, "cluster": 0, "single": 0, "none": 0} for _ in errors]

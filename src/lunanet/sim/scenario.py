@@ -68,7 +68,6 @@ __all__ = [
     "SourceErrorConfig",
     "SunConfig",
     "MAX_DT_S",
-    "WAC_ALT_KM",
     "WORLD_KINDS",
     "WorldConfig",
     "load_config",
@@ -76,10 +75,6 @@ __all__ = [
 
 WORLD_KINDS = ("real", "synthetic", "wac")
 INIT_KINDS = ("truth", "perturbed", "lost")
-
-WAC_ALT_KM = 350.0
-"""Default altitude of the wac world, km (both ends of ``[orbit]`` when the scenario names none):
-a 256 px, 70 deg frame then has ~1.9 km pixels, the WAC mosaic's own (0.0625 deg = 1.895 km)."""
 
 MAX_DT_S = 60.0
 """Longest accepted time between frames, s (``dt_s``; the navigator's own limit,
@@ -143,11 +138,12 @@ class WorldConfig(_Model):
     ``kind`` is ``"real"`` (GLD100 terrain; ``dem_dir`` names the DEM folder, ``None`` the
     usual search), ``"synthetic"``, or ``"wac"`` (real pixels: the LROC WAC mosaic on the
     GLD100 terrain, :class:`lunanet.world.WacWorld`; ``wac_dir`` names the mosaic folder,
-    ``None`` the usual search: ``$LUNANET_WAC_DIR``, then the user cache; its ground tracks stay
-    inside the WAC test strip and its default altitude is :data:`WAC_ALT_KM`); ``seed`` seeds
-    the world's random parts (the sub-DEM craters of the real world). ``position_sigma_m``,
-    ``diameter_sigma_frac`` and ``background`` shape the synthetic world; the real world uses
-    ``background`` only, the wac world none of them.
+    ``None`` the usual search: ``$LUNANET_WAC_DIR``, then the user cache; its ground tracks
+    stay inside the WAC test strip and, when ``[orbit]`` names no altitude, it flies at
+    :data:`lunanet.world.WAC_ALT_KM`, 350 km); ``seed`` seeds the world's random parts (the
+    sub-DEM craters of the real world). ``position_sigma_m``, ``diameter_sigma_frac`` and
+    ``background`` shape the synthetic world; the real world uses ``background`` only, the
+    wac world none of them.
     """
 
     kind: Literal["real", "synthetic", "wac"] = "real"
@@ -630,7 +626,7 @@ class ScenarioConfig(_Model):
     @model_validator(mode="before")
     @classmethod
     def _wac_altitude(cls, data):
-        # The wac world's default altitude (WAC_ALT_KM) where [orbit] names none.
+        # The wac world's default altitude (lunanet.world.WAC_ALT_KM) where [orbit] names none.
         if not isinstance(data, dict):
             return data
         w = data.get("world")
@@ -638,6 +634,8 @@ class ScenarioConfig(_Model):
                 w.get("kind") if isinstance(w, dict) else getattr(w, "kind", None))
         orbit = data.get("orbit", {})
         if kind == "wac" and isinstance(orbit, dict):
+            from lunanet.world import WAC_ALT_KM  # lazy: see _noise_kind
+
             orbit = {"alt_km_min": WAC_ALT_KM, "alt_km_max": WAC_ALT_KM, **orbit}
             data = {**data, "orbit": orbit}
         return data

@@ -148,6 +148,10 @@ def make_frame(spec: Any, camera: cm.Camera, *, source: str, brightness: float,
     from lunanet.render import Sun, render_frame
 
     sun = Sun(spec.sun_elevation_deg, spec.sun_azimuth_deg)
+    if getattr(world, "kind", None) == "wac":  # real pixels: the mosaic's own sun
+        from lunanet.render.wac import WAC_SUN_AZIMUTH_DEG
+
+        sun = Sun(spec.sun_elevation_deg, WAC_SUN_AZIMUTH_DEG)
     fr = render_frame(pose, camera, sun, brightness, seed=spec.render_seed, world=world)
     return MatchFrame(
         pose,
