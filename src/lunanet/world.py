@@ -22,7 +22,7 @@ only, so a place looks the same from every frame of every trajectory, and a fram
 the size classes it can resolve (``min_radius_m``), so coarse frames do not pay for invisible
 craters while fine frames still see the same large ones.
 
-Two worlds share this machinery (:func:`make_world` picks one by name):
+Three worlds share this machinery (:func:`make_world` picks one by name):
 
 * ``"synthetic"`` (:class:`World`): the catalog craters perturbed by the catalog error plus the
   background craters above; the renderer draws every crater from a morphometric profile. Fast,
@@ -32,6 +32,9 @@ Two worlds share this machinery (:func:`make_world` picks one by name):
   errors and no artificial perturbation; only craters below what the DEM resolves (``D <
   subdem_max_diameter_m``, 4 km by default) are added from the same background generator, and
   :mod:`lunanet.render.real` renders them on top of the DEM relief.
+* ``"wac"`` (:class:`WacWorld`): the real surface in real pixels, the LROC WAC mosaic seen
+  through the camera on the GLD100 terrain (:mod:`lunanet.render.wac`); the catalog craters
+  are the truth and nothing is added. For evaluation only, over the WAC test strip.
 
 Tiles: size class ``k`` holds diameters ``[D0 2^k, D0 2^(k+1))`` with ``D0 = 250 m`` and lives on
 a latitude-band grid of square-ish tiles of side ``~ 45 D0 2^k`` (about 30 craters per highland

@@ -8,10 +8,10 @@ import pytest
 import rasterio
 
 from lunanet.camera import Camera
-from lunanet.moon import RADIUS_M
 from lunanet.catalog import CraterCatalog
 from lunanet.coverage import require_covered, world_coverage, world_info
 from lunanet.errors import ConfigError, DataNotFoundError, GeometryError, ImageError
+from lunanet.moon import RADIUS_M
 from lunanet.render import Sun, pose_over, render_frame, render_radiance
 from lunanet.render.dem import Dem
 from lunanet.render.mosaic import MOON_CRS_WKT, MosaicSet, mosaic_frame
@@ -39,7 +39,8 @@ def _mosaic(folder, west=84.0, east=96.0, south=-6.0, north=6.0, seam=90.0):
     folder.mkdir(parents=True, exist_ok=True)
     lat = north - (np.arange(round((north - south) / STEP)) + 0.5) * STEP
     lon = west + (np.arange(round((east - west) / STEP)) + 0.5) * STEP
-    d2 = (lat[:, None] - MARK[0]) ** 2 + ((lon[None, :] - MARK[1]) * np.cos(np.radians(MARK[0]))) ** 2
+    coslat = np.cos(np.radians(MARK[0]))
+    d2 = (lat[:, None] - MARK[0]) ** 2 + ((lon[None, :] - MARK[1]) * coslat) ** 2
     img = np.rint(BACKGROUND + 200.0 * np.exp(-0.5 * d2 / (3 * STEP) ** 2))
     k = round((seam - west) / STEP)
     _write(folder / "a_west.tif", img[:, :k], west, north)

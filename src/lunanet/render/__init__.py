@@ -4,8 +4,10 @@
 mask, exact truth); ``render_radiance`` and ``apply_sensor`` split it at the sensor so the
 radiance can be reused across brightness levels. With ``world=`` a real-terrain world
 (:class:`lunanet.world.RealWorld`) both render the elevation model instead
-(:mod:`lunanet.render.real`), with the same result types. :mod:`lunanet.render.mosaic`
-(rasterio) is imported on its own, not from here.
+(:mod:`lunanet.render.real`), with the same result types; a wac world
+(:class:`lunanet.world.WacWorld`) resamples the LROC WAC mosaic onto the DEM instead
+(:mod:`lunanet.render.wac`, imported lazily). :mod:`lunanet.render.mosaic` (rasterio) is
+imported on its own, not from here.
 """
 
 from lunanet.render.frame import (

@@ -99,7 +99,7 @@ def write_report(out_dir: str | Path, *, config: ScenarioConfig | None = None,
         raise ValueError("a report needs at least one trial")
     summary = build_summary(config, trials)
     if world:
-        summary.update({k: world[k] for k in ("map", "terrain") if k in world})
+        summary.update({k: world[k] for k in ("map", "terrain", "imagery") if k in world})
     runs = summary["runs"]
     standard = summary["standard_brightness"]
     tables = (

@@ -15,7 +15,12 @@ whole ground track, grown by the frame's footprint half-width
 the DEM's coverage (:func:`lunanet.orbit.sample_initial_conditions` with ``coverage``; on the
 DEM shipped in the package, its demo region only: :func:`lunanet.coverage.trajectory_coverage`);
 where no such orbit exists the error says so. The synthetic world's trajectories are those drawn
-before the world switch, bit for bit.
+before the world switch, bit for bit. In the wac world (real WAC pixels,
+:class:`lunanet.world.WacWorld`) the ground track itself stays inside the world's WAC region (the
+test strip, ``track_coverage``), every frame's footprint on the mosaic and the DEM (each pose
+checked with :func:`lunanet.coverage.require_covered` before anything is flown), and the sun
+comes from the mosaic's azimuth (:data:`lunanet.render.wac.WAC_SUN_AZIMUTH_DEG`; its elevation
+is drawn as in the other worlds).
 
 The navigator's landmarks are the catalog craters as a navigation system that carries the
 world's elevation model would place them (:func:`navigation_catalog`): in the real world each
@@ -320,7 +325,7 @@ class TrajectorySetup:
         rs = np.random.default_rng([seed, _SUN])
         el = np.radians(rs.uniform(c.sun.elevation_deg_min, c.sun.elevation_deg_max))
         az = np.radians(rs.uniform(0.0, 360.0))
-        if getattr(self.world, "kind", None) == "wac":  # the mosaic's own lighting (drawn above all the same)
+        if getattr(self.world, "kind", None) == "wac":  # the mosaic's lighting (az still drawn)
             from lunanet.render.wac import WAC_SUN_AZIMUTH_DEG
 
             az = np.radians(WAC_SUN_AZIMUTH_DEG)
@@ -333,7 +338,7 @@ class TrajectorySetup:
             nadir_pose(p, v)
             for p, v in zip(self.trajectory.position, self.trajectory.velocity, strict=True)
         ]
-        if getattr(self.world, "kind", None) == "wac":  # every footprint on the mosaic, before anything is flown
+        if getattr(self.world, "kind", None) == "wac":  # every footprint on the mosaic
             from lunanet.coverage import require_covered
 
             for pose in self.poses:
