@@ -777,7 +777,8 @@ class RealWorld(World):
 
     @property
     def truth_min_diameter_m(self) -> float:
-        """Smallest catalog diameter (m) whose rim the DEM resolves (``truth_min_dem_px``)."""
+        """Smallest catalog diameter (m) whose rim the DEM's finest grid resolves
+        (``truth_min_dem_px``; where it matters per place, :meth:`in_dem` decides)."""
         return self.truth_min_dem_px * float(self.dem.pixel_m)
 
     def in_dem(self, craters: TrueCraters) -> np.ndarray:
@@ -787,14 +788,16 @@ class RealWorld(World):
         drawn by the renderer from a crater profile at their place."""
         is_cat = craters.catalog_id >= 0
         dem = self.dem
-        if not hasattr(dem, "pixel_m_at") or len(dem.layers()) <= 1:  # one limit everywhere
+        if not hasattr(dem, "resolved_pixel_m_at"):  # a stand-in DEM: one limit everywhere
             return is_cat & (2.0 * craters.radius_m >= self.truth_min_diameter_m)
-        # Several resolutions (256 px/deg blocks over the 64 px/deg bands): the limit is the
-        # local DEM pixel's, so a 2 km crater is in the DEM inside a block and drawn outside.
+        # The limit is the finest relief the DEM holds at the crater (its 256 px/deg blocks
+        # hold no more than the 64 px/deg bands: render.dem.Dem.resolved_pixel_m_at), not
+        # the finest grid anywhere: a crater the place's DEM cannot show is drawn from a
+        # profile. On one plain grid this is the old limit, to the bit.
         c = np.asarray(craters.center_m, dtype=float).reshape(-1, 3)
         lat = np.degrees(np.arcsin(np.clip(c[:, 2] / np.linalg.norm(c, axis=1), -1.0, 1.0)))
         lon = np.degrees(np.arctan2(c[:, 1], c[:, 0]))
-        limit = self.truth_min_dem_px * dem.pixel_m_at(lat, lon)
+        limit = self.truth_min_dem_px * dem.resolved_pixel_m_at(lat, lon)
         return is_cat & (2.0 * craters.radius_m >= limit)
 
 

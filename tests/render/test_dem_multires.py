@@ -219,7 +219,7 @@ def test_resolved_crater_size_follows_the_local_layer(two_res):
 
     dem = Dem(sorted(str(p) for p in two_res.rglob("*.tif")))
     fine_m, coarse_m = (lay["pixel_m"] for lay in dem.layers())
-    px = dem.pixel_m_at(np.array([5.0, 8.0, 5.0]), np.array([-20.0, -20.0, -23.0]))
+    px = dem.resolved_pixel_m_at(np.array([5.0, 8.0, 5.0]), np.array([-20.0, -20.0, -23.0]))
     np.testing.assert_allclose(px, [fine_m, coarse_m, coarse_m])
     assert coarse_m == pytest.approx(4 * fine_m)
 
@@ -231,3 +231,27 @@ def test_resolved_crater_size_follows_the_local_layer(two_res):
                         moon.unit_vector_from_latlon(np.radians(8.0), np.radians(-23.0))])
     craters = TrueCraters(centres * moon.RADIUS_M, np.full(2, diameter / 2), np.array([0, 0]))
     assert world.in_dem(craters).tolist() == [True, False]
+
+
+def test_a_gld100_256ppd_block_resolves_no_more_craters_than_the_bands(tmp_path):
+    """The GLD100 256 px/deg blocks hold no more crater relief than the 64 px/deg bands, so a
+    crater is in their DEM only from the bands' size (the others are drawn from a profile)."""
+    from lunanet.catalog import CraterCatalog
+    from lunanet.render.dem import GLD100_256PPD_DETAIL_FACTOR
+    from lunanet.world import TrueCraters
+
+    folder = tmp_path / "dem"
+    folder.mkdir()
+    _write(folder / "gld100_256ppd_N00_N15_W030_W015.tif", 15.0, -30.0, 256, 3840, 3840,
+           _field, dtype=np.int16, tags=JAANGA)
+    dem = load_dem(folder)
+    grid_m = dem.layers()[0]["pixel_m"]
+    got = dem.resolved_pixel_m_at(np.array([5.0]), np.array([-20.0]))
+    np.testing.assert_allclose(got, [GLD100_256PPD_DETAIL_FACTOR * grid_m])
+    cat = CraterCatalog(np.array([5.0]), np.array([-20.0]), np.array([8.0]),
+                        np.zeros(1, np.int8), np.full(1, ""))
+    world = RealWorld(cat, dem=dem, background=False, truth_min_dem_px=10.0)
+    unit = moon.unit_vector_from_latlon(np.radians([5.0, 5.0]), np.radians([-20.0, -20.0]))
+    d = np.array([20.0 * grid_m, 60.0 * grid_m])  # 20 and 60 block pixels across
+    craters = TrueCraters(unit * moon.RADIUS_M, d / 2, np.array([0, 0]))
+    assert world.in_dem(craters).tolist() == [False, True]

@@ -94,6 +94,7 @@ __all__ = [
     "ENV_DEM_DIR",
     "ENV_DEM_URL",
     "GLD100_256PPD_BLOCK_SHIFT_PX",
+    "GLD100_256PPD_DETAIL_FACTOR",
     "GLD100_256PPD_FILES",
     "GLD100_256PPD_SHIFT_PX",
     "OVERVIEW_FILE",
@@ -164,6 +165,16 @@ GLD100_256PPD_FILES: dict[str, str] = {
 3840 x 3840 int16, decoded from the jaanga/moon-heightmaps-256p tiles): name and file SHA-256,
 as listed in that folder's README (section 4; the last one is the held-out test block). The
 files are checked against these with ``verify=True``."""
+
+GLD100_256PPD_DETAIL_FACTOR = 4.0
+"""How much coarser than its grid the finest relief of a GLD100 256 px/deg block is: the
+blocks hold no more crater relief than the 64 px/deg bands they refine (measured on the
+validation block S15_N00_W075_W060, 2 x 2 deg at 7 S 67 W: the 256 px/deg heights differ from
+the bilinear 64 px/deg surface by 5.1 m rms, and LU1319381 craters of 1.5-4 km are 1.0-1.5
+times as deep in them as in the bands, 11-204 m, far shallower than such craters are). A
+crater is therefore "in the DEM" only from the same size as on the bands (10 of their pixels,
+4.7 km), and smaller map craters are drawn from a profile there too
+(:meth:`Dem.resolved_pixel_m_at`, ``lunanet.world.RealWorld.in_dem``)."""
 
 GLD100_256PPD_SHIFT_PX: tuple[float, float] = (1.0, -1.0)
 """Registration correction of a GLD100 256 px/deg block not listed in
@@ -698,9 +709,10 @@ class Dem:
         kept = _kept_resolutions([g.dlat_deg for g in georefs], max_pixel_ratio)
         keep = [g for g, k in zip(georefs, kept, strict=True) if k]
         self.left_out = tuple(g.path for g, k in zip(georefs, kept, strict=True) if not k)
-        extents, registered = [], []
+        extents, registered, detail = [], [], []
         for g in keep:
             ext = _extent_from_georef(g)
+            detail.append(GLD100_256PPD_DETAIL_FACTOR if is_gld100_256ppd(g) else 1.0)
             if register and is_gld100_256ppd(g):
                 north, east = gld100_256ppd_shift_px(g.path)
                 ext = _Extent(ext.lat_south + north * ext.dlat, ext.lat_north + north * ext.dlat,
@@ -711,6 +723,7 @@ class Dem:
         readers = [mosaic.RasterReader(g) for g in keep]
         self._init(extents, readers, tuple(g.path for g in keep), source,
                    None if directory is None else os.fspath(directory), cache_mb, blend_px)
+        self._detail = detail
 
     def _init(self, extents: list[_Extent], readers: list[object], files: tuple[str, ...],
               source: str, directory: str | None, cache_mb: float,
@@ -1107,12 +1120,14 @@ class Dem:
                 out |= inside & np.isfinite(lon)
         return out
 
-    def pixel_m_at(self, lat_deg: np.ndarray, lon_deg: np.ndarray) -> np.ndarray:
-        """North-south pixel (m) of the finest layer whose files contain each point.
+    def resolved_pixel_m_at(self, lat_deg: np.ndarray, lon_deg: np.ndarray) -> np.ndarray:
+        """Size (m) of the finest relief the DEM holds at each point: the north-south pixel
+        of the finest file containing it, times that file's detail factor
+        (:data:`GLD100_256PPD_DETAIL_FACTOR` for the GLD100 256 px/deg blocks, else 1).
 
         Where several resolutions join (256 px/deg blocks over 64 px/deg bands) the size of
-        crater the DEM resolves depends on the place, not on the finest file. Points that no
-        file contains get the coarsest layer's pixel (they have no surface of their own).
+        crater the DEM shows depends on the place, not on the finest file. Points that no file
+        contains get the coarsest layer's value (they have no surface of their own).
 
         Parameters
         ----------
@@ -1126,15 +1141,20 @@ class Dem:
         lat = np.asarray(lat_deg, dtype=np.float64)
         lon = np.asarray(lon_deg, dtype=np.float64)
         lat, lon = np.broadcast_arrays(lat, lon)
-        sizes = [float(np.radians(lay.dlat) * moon.RADIUS_M) for lay in self._layers]
-        out = np.full(lat.shape, sizes[-1])
-        if len(sizes) == 1:
-            return out
+        detail = getattr(self, "_detail", None) or [1.0] * len(self._extents)
+        size = [float(np.radians(e.dlat) * moon.RADIUS_M) * f
+                for e, f in zip(self._extents, detail, strict=True)]
+        order = sorted(range(len(size)), key=lambda k: self._extents[k].dlat)  # finest first
+        out = np.full(lat.shape, size[order[-1]])
         todo = np.ones(lat.shape, dtype=bool)
-        for n, size in enumerate(sizes[:-1]):  # finest first
-            here = todo & self.covers(lat, lon, layer=n)
-            out[here] = size
-            todo &= ~here
+        with np.errstate(invalid="ignore"):
+            for k in order:
+                e = self._extents[k]
+                here = todo & (lat >= e.lat_south) & (lat <= e.lat_north)
+                if e.lon_span < 360.0 - 1e-9:
+                    here &= np.mod(lon - e.lon_west, 360.0) <= e.lon_span
+                out[here] = size[k]
+                todo &= ~here
         return out
 
     def check_covers(self, lat_deg: np.ndarray, lon_deg: np.ndarray, *,
