@@ -7,7 +7,9 @@
 Frames are renders of the real-terrain world (``DIR`` holds the 64 px/deg bands and the
 block) centred so that the whole footprint lies inside the block, on the ``auto`` map: the
 truth is every LU crater of 1 km and more (complete there), so precision is measurable down
-to small rims. Recall counts true rims of at least ``--min-radius-px`` (4 px); a detection
+to small rims. LU craters smaller than the DEM shows (4.7 km: the blocks hold no more relief
+than the 64 px/deg bands, ``lunanet.render.dem.GLD100_256PPD_DETAIL_FACTOR``) are drawn by the
+renderer from its crater profile at their catalog place; the larger ones are the DEM's own. Recall counts true rims of at least ``--min-radius-px`` (4 px); a detection
 that matches any true rim is a true positive. Each weights file is scored single-scale and
 with the shipped image pyramid, at its own stored threshold.
 
