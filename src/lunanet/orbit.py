@@ -26,13 +26,16 @@ from lunanet.errors import GeometryError
 __all__ = [
     "MOON_ROTATION_RAD_S",
     "Box",
+    "DescentConditions",
     "InitialConditions",
     "Trajectory",
     "acceleration_mcmf",
     "circular_orbit_state",
+    "descent_orbit_state",
     "ground_track_latlon",
     "inside_coverage",
     "jacobi_integral",
+    "kepler_state",
     "propagate",
     "sample_initial_conditions",
 ]
@@ -71,6 +74,123 @@ class Trajectory:
 
     def __len__(self) -> int:
         return len(self.t)
+
+
+@dataclass(frozen=True)
+class DescentConditions:
+    """A descent orbit: the Keplerian ellipse left by a descent-orbit insertion burn.
+
+    The burn lowers the periapsis of a circular orbit at ``apoapsis_alt_km`` to
+    ``periapsis_alt_km``; the ellipse's periapsis lies over ``(periapsis_lat_deg,
+    periapsis_lon_deg)`` (MCMF, planetocentric, east longitude, at the time of periapsis),
+    crossed at ``heading_deg`` (degrees from north towards east, inertial). The trajectory is
+    sampled over the ``duration_s`` seconds before periapsis, so its last frame is the
+    periapsis. Altitudes above the 1737.4 km sphere, km (an edge unit).
+    """
+
+    apoapsis_alt_km: float
+    periapsis_alt_km: float
+    periapsis_lat_deg: float
+    periapsis_lon_deg: float
+    heading_deg: float
+    duration_s: float
+
+    def __post_init__(self) -> None:
+        vals = (self.apoapsis_alt_km, self.periapsis_alt_km, self.periapsis_lat_deg,
+                self.periapsis_lon_deg, self.heading_deg, self.duration_s)
+        if not all(np.isfinite(v) for v in vals):
+            raise GeometryError(f"descent elements must be finite; got {vals}")
+        if not (1.0 <= self.periapsis_alt_km <= self.apoapsis_alt_km <= 10_000.0):
+            raise GeometryError(
+                "descent altitudes must satisfy 1 <= periapsis_alt_km <= apoapsis_alt_km <= "
+                f"10000 km; got periapsis {self.periapsis_alt_km} km, apoapsis "
+                f"{self.apoapsis_alt_km} km")
+        if not (-90.0 <= self.periapsis_lat_deg <= 90.0):
+            raise GeometryError(f"periapsis latitude must be in [-90, 90] deg; got "
+                                f"{self.periapsis_lat_deg}")
+        if self.duration_s < 0 or self.duration_s > 0.5 * self.period_s:
+            raise GeometryError(
+                f"the descent lasts at most half an orbit before periapsis "
+                f"({0.5 * self.period_s:.0f} s, from the apoapsis); got {self.duration_s:g} s")
+
+    @property
+    def semi_major_axis_m(self) -> float:
+        """``a = (r_a + r_p) / 2`` (m)."""
+        return moon.RADIUS_M + 0.5e3 * (self.apoapsis_alt_km + self.periapsis_alt_km)
+
+    @property
+    def eccentricity(self) -> float:
+        """``e = (r_a - r_p) / (r_a + r_p)``."""
+        ra = moon.RADIUS_M + self.apoapsis_alt_km * 1e3
+        rp = moon.RADIUS_M + self.periapsis_alt_km * 1e3
+        return (ra - rp) / (ra + rp)
+
+    @property
+    def period_s(self) -> float:
+        """Orbital period ``2 pi sqrt(a^3 / GM)`` (s)."""
+        return 2 * np.pi * np.sqrt(self.semi_major_axis_m**3 / moon.GM_M3_S2)
+
+    @property
+    def insertion_delta_v_m_s(self) -> float:
+        """Speed change of the descent-orbit insertion burn at the apoapsis (m/s, > 0 is a
+        braking burn): circular speed minus the ellipse's apoapsis speed (vis-viva)."""
+        ra = moon.RADIUS_M + self.apoapsis_alt_km * 1e3
+        a = self.semi_major_axis_m
+        return float(np.sqrt(moon.GM_M3_S2 / ra) - np.sqrt(moon.GM_M3_S2 * (2 / ra - 1 / a)))
+
+
+def kepler_state(a_m: float, e: float, t_from_periapsis_s: float):
+    """Position and velocity (m, m/s) in the perifocal frame of a Keplerian ellipse.
+
+    The perifocal frame has ``x`` towards the periapsis and ``y`` along the velocity there.
+    Kepler's equation ``M = E - e sin E`` (``M = n t``, ``n = sqrt(GM / a^3)``) is solved by
+    Newton's method from ``E = M`` (converges for ``e < 1``; Vallado, "Fundamentals of
+    Astrodynamics and Applications", 4th ed., algorithm 2), then ``r = a (cos E - e,
+    sqrt(1 - e^2) sin E)`` and ``v = sqrt(GM a) / r (-sin E, sqrt(1 - e^2) cos E)``
+    (Curtis, "Orbital Mechanics for Engineering Students", ch. 3).
+    """
+    if not (0.0 <= e < 1.0 and a_m > 0):
+        raise GeometryError(f"an ellipse needs a > 0 and 0 <= e < 1; got a={a_m}, e={e}")
+    mu = moon.GM_M3_S2
+    m_anom = np.sqrt(mu / a_m**3) * float(t_from_periapsis_s)
+    ecc_anom = m_anom
+    for _ in range(50):
+        step = (ecc_anom - e * np.sin(ecc_anom) - m_anom) / (1.0 - e * np.cos(ecc_anom))
+        ecc_anom -= step
+        if abs(step) < 1e-15:
+            break
+    ce, se = np.cos(ecc_anom), np.sin(ecc_anom)
+    b = np.sqrt(1.0 - e * e)
+    r = a_m * np.array([ce - e, b * se, 0.0])
+    rn = a_m * (1.0 - e * ce)
+    v = np.sqrt(mu * a_m) / rn * np.array([-se, b * ce, 0.0])
+    return r, v
+
+
+def descent_orbit_state(dc: DescentConditions, *, omega: float = MOON_ROTATION_RAD_S):
+    """MCMF position (m) and velocity (m/s) at the start of a descent (``dc.duration_s``
+    before periapsis).
+
+    The inertial frame coincides with MCMF at the start (as :func:`circular_orbit_state`), so
+    the periapsis, over ``(lat, lon)`` in MCMF at ``t_p = duration_s``, lies at inertial
+    longitude ``lon + omega t_p``; the ellipse is placed there with its velocity along the
+    heading, propagated back by ``t_p`` on the Kepler ellipse (:func:`kepler_state`) and
+    returned in MCMF (velocity less ``w x r``).
+    """
+    t_p = float(dc.duration_s)
+    lat = np.radians(dc.periapsis_lat_deg)
+    lon_in = np.radians(dc.periapsis_lon_deg) + omega * t_p
+    head = np.radians(dc.heading_deg)
+    p_hat = np.array([np.cos(lat) * np.cos(lon_in), np.cos(lat) * np.sin(lon_in), np.sin(lat)])
+    east = np.array([-np.sin(lon_in), np.cos(lon_in), 0.0])
+    north = np.array([-np.sin(lat) * np.cos(lon_in), -np.sin(lat) * np.sin(lon_in),
+                      np.cos(lat)])
+    q_hat = np.cos(head) * north + np.sin(head) * east
+    rp, vp = kepler_state(dc.semi_major_axis_m, dc.eccentricity, -t_p)
+    r = rp[0] * p_hat + rp[1] * q_hat
+    v = vp[0] * p_hat + vp[1] * q_hat
+    w = np.array([0.0, 0.0, omega])
+    return r, v - np.cross(w, r)
 
 
 def gravity_mcmf(r: np.ndarray, *, j2: float = moon.J2) -> np.ndarray:

@@ -19,6 +19,13 @@ normalised image coordinates with ``R = (sigma_px / f)^2 I_2``. The expectation 
 is approximated, as usual for a given trajectory, by evaluating ``H`` at the true camera
 positions and crater positions.
 
+Attitude knowledge errors (``config.attitude_bias_sigma_rad``, ``attitude_noise_sigma_rad``)
+enter the bound as they enter the filter (:mod:`lunanet.nav.ekf`, *Attitude knowledge
+errors*): the bias as three static states after the camera block with prior information
+``I / sigma_b^2``, the white noise as the shared term of each frame's measurement covariance,
+``R_frame = (sigma_px / f)^2 I + D sigma_n^2 D^T``, whose information ``H^T R_frame^-1 H`` no
+longer splits crater by crater; with both 0 the bound is computed exactly as before.
+
 Bookkeeping that changes nothing in the bound but keeps it cheap: a crater enters the state at
 its first observation with its prior information (being static and uncorrelated before then, it
 is equivalent to carrying it from ``k = 0``), and leaves it (exact marginalisation, a Schur
@@ -45,6 +52,7 @@ from lunanet.camera import Camera
 from lunanet.errors import GeometryError
 from lunanet.nav.ekf import (
     EKFConfig,
+    attitude_jacobian,
     feature_prior_covariance,
     measurement_model,
     propagation_matrices,
@@ -217,6 +225,7 @@ def crater_pcrb(
     Notes
     -----
     A frame without measurements gives exactly ``F P F^T + Q`` (no inversion round trip).
+    The attitudes are the true ones: the bound's attitude error is ``config``'s model.
     """
     cfg = EKFConfig() if config is None else config
     pos = np.asarray(camera_positions_m, dtype=float)
@@ -241,6 +250,9 @@ def crater_pcrb(
         raise GeometryError(f"P0 must be 6x6; got {p0.shape}")
     _spd_inverse(p0, "P0")
     r_var = cfg.measurement_sigma(camera) ** 2
+    att_b = cfg.attitude_bias_sigma_rad > 0
+    att_n = cfg.attitude_noise_sigma_rad > 0
+    f0 = _NC + (3 if att_b else 0)  # first feature index (after the attitude-bias states)
 
     frames: list[list[tuple[Hashable, np.ndarray, np.ndarray | None]]] = []
     last: dict[Hashable, int] = {}
@@ -267,7 +279,11 @@ def crater_pcrb(
 
     cov_out = np.empty((k_frames, _NC, _NC))
     n_feat = np.zeros(k_frames, dtype=int)
-    p = p0.copy()  # covariance J^-1 of the current state [V, X, features...]
+    p = p0.copy()  # covariance J^-1 of the current state [V, X, (b,) features...]
+    if att_b:
+        p = np.zeros((f0, f0))
+        p[:_NC, :_NC] = p0
+        p[_NC:, _NC:] = cfg.attitude_bias_sigma_rad ** 2 * np.eye(3)
     slot: dict[Hashable, int] = {}  # crater -> feature number in the current state
     for k in range(k_frames):
         if k > 0:
@@ -296,21 +312,25 @@ def crater_pcrb(
                     j_new[:n, :n] = j
                     j_new[n:, n:] = _spd_inverse(pf, f"prior covariance of crater {cid!r}")
                     j = j_new
-                    slot[cid] = (n - _NC) // 3
+                    slot[cid] = (n - f0) // 3
             xc = pos[k]
             rel = np.array([xf for _, xf, _ in items]) - xc
             _, a_mat, depth = measurement_model(att[k], rel)
             if np.any(depth <= 0):
                 bad = [items[i][0] for i in np.flatnonzero(depth <= 0)]
                 raise GeometryError(f"frame {k}: craters {bad!r} are behind the camera")
-            for (cid, _, _), a in zip(items, a_mat, strict=True):
-                info = a.T @ a / r_var  # 3x3 block of H^T R^-1 H for d = X_F - X_c
-                c = slice(3, 6)
-                fs = slice(_NC + 3 * slot[cid], _NC + 3 * slot[cid] + 3)
-                j[c, c] += info
-                j[fs, fs] += info
-                j[c, fs] -= info
-                j[fs, c] -= info
+            if att_b or att_n:
+                _add_frame_information(j, items, slot, a_mat,
+                                       attitude_jacobian(att[k], a_mat, rel), r_var, cfg, f0)
+            else:
+                for (cid, _, _), a in zip(items, a_mat, strict=True):
+                    info = a.T @ a / r_var  # 3x3 block of H^T R^-1 H for d = X_F - X_c
+                    c = slice(3, 6)
+                    fs = slice(_NC + 3 * slot[cid], _NC + 3 * slot[cid] + 3)
+                    j[c, c] += info
+                    j[fs, fs] += info
+                    j[c, fs] -= info
+                    j[fs, c] -= info
             p = _spd_inverse(j, "J")
         cov_out[k] = p[:_NC, :_NC]
         n_feat[k] = len(slot)
@@ -320,7 +340,7 @@ def crater_pcrb(
             order = sorted(slot, key=slot.get)
             keep = [c for c in order if slot[c] not in drop]
             idx = np.concatenate(
-                [np.arange(_NC)] + [_NC + 3 * slot[c] + np.arange(3) for c in keep]
+                [np.arange(f0)] + [f0 + 3 * slot[c] + np.arange(3) for c in keep]
             ).astype(np.intp)
             p = p[np.ix_(idx, idx)]
             slot = {c: i for i, c in enumerate(keep)}
@@ -333,6 +353,27 @@ def crater_pcrb(
         velocity_rms_m_s=np.sqrt(vel_var),
         n_features=n_feat,
     )
+
+
+def _add_frame_information(j, items, slot, a_mat, d_mat, r_var, cfg, f0) -> None:
+    """Add one frame's ``H^T R_frame^-1 H`` to ``j`` (in place) when the attitude is uncertain:
+    ``H`` has ``-A_i`` on the camera position, ``A_i`` on crater ``i`` and (bias states)
+    ``D_i`` on the bias; ``R_frame = r_var I + D sigma_n^2 D^T``."""
+    m = len(items)
+    cols = [np.arange(3, 6)] + [f0 + 3 * slot[cid] + np.arange(3) for cid, _, _ in items]
+    if f0 > _NC:
+        cols.append(np.arange(_NC, _NC + 3))
+    cols = np.concatenate(cols)
+    h = np.zeros((2 * m, len(cols)))
+    for i in range(m):
+        h[2 * i:2 * i + 2, :3] = -a_mat[i]
+        h[2 * i:2 * i + 2, 3 + 3 * i:6 + 3 * i] = a_mat[i]
+    dd = d_mat.reshape(2 * m, 3)
+    if f0 > _NC:
+        h[:, 3 + 3 * m:] = dd
+    r = r_var * np.eye(2 * m) + cfg.attitude_noise_sigma_rad ** 2 * (dd @ dd.T)
+    info = h.T @ _spd_inverse(r, "the frame's measurement covariance") @ h
+    j[np.ix_(cols, cols)] += 0.5 * (info + info.T)
 
 
 def _square(a: Any, name: str, n: int | None = None) -> np.ndarray:

@@ -48,6 +48,38 @@ prior covariance; the craters that pass are fused in one batch with the Joseph-f
 update ``P+ = (I - K H) P (I - K H)^T + K R K^T`` (Bucy & Joseph 1968; Bar-Shalom et al. 2001,
 ch. 5).
 
+Attitude knowledge errors
+-------------------------
+By default the attitude is known exactly (the paper's setting). With a star tracker
+(:attr:`EKFConfig.attitude_bias_sigma_rad`, :attr:`EKFConfig.attitude_noise_sigma_rad`) the
+attitude ``R_m`` the filter is told is off the true one by a small rotation of the camera frame,
+``R = (I + [d]x) R_m`` with ``d = b + n_k`` (camera axes, rad): a slow bias ``b`` (constant over
+a trajectory's minutes) and white noise ``n_k`` per frame. Then ``r = R (X_F - X_c) = r_m -
+[r_m]x d``, so ``dz / dd = -(dh/dr) [r]x = -A R^T [r]x``.
+
+*Why attitude states in the filter, and not a per-frame camera pose from the craters.* A
+nadir camera's tilt and its horizontal position are almost the same measurement (a tilt of
+``d`` moves every crater by about ``h d`` on the ground, like a horizontal shift of ``h d``), so
+a per-frame pose fit (PnP) from a handful of craters over nearly flat ground separates them
+badly, and one frame with 3-10 craters often cannot fit six pose parameters at all. A constant
+bias, though, becomes separable over a trajectory: its ground shift ``h d`` scales with the
+altitude, which a descent changes by a factor of 5, while the position must follow the
+dynamics that the accelerometer ties down; and in the camera frame it stays constant while the
+nadir frame turns with the orbit. The filter sees all this only if the bias is a state:
+
+* the bias ``b`` is three states right after the camera block, ``x = [V, X, b, X_F...]``, a
+  random constant (identity transition, no process noise; Bar-Shalom et al. 2001, sec. 6.2),
+  prior ``N(0, sigma_b^2 I)``; the attitude used for every prediction is the told one
+  corrected by the estimate, ``Rot(b_hat) R_m`` (Rodrigues' formula);
+* the white part is not a state (it is new every frame), but it moves every crater of a frame
+  together, so it enters the frame's measurement covariance as a shared term,
+  ``R_frame = sigma_px^2/f^2 I + D sigma_n^2 D^T`` with ``D`` the stacked ``dz / dd``: the exact
+  covariance of the linearised measurement, not an inflated diagonal (which would wrongly
+  average the shared error down as ``1 / sqrt(m)``).
+
+With both sigmas 0 the state, the arithmetic and the results are exactly those of the filter
+without attitude errors.
+
 Scale
 -----
 The state grows by three entries with every crater ever tracked (``n = 6 + 3 N``). One update of
@@ -116,7 +148,9 @@ __all__ = [
     "chi2_2dof_quantile",
     "feature_prior_covariance",
     "measurement_model",
+    "attitude_jacobian",
     "propagation_matrices",
+    "small_rotation",
 ]
 
 _NC = 6  # camera states: velocity (0:3), position (3:6)
@@ -160,6 +194,13 @@ class EKFConfig:
     min_depth_m : float
         A crater whose predicted depth along the boresight is below this (m) is rejected (it
         is behind the camera or too close for the projection to be linearised).
+    attitude_noise_sigma_rad : float
+        White attitude-knowledge error of the told attitude, 1-sigma per camera axis (rad),
+        new every frame; a shared measurement error of the frame's craters (module docstring).
+        0: none.
+    attitude_bias_sigma_rad : float
+        Prior 1-sigma per camera axis (rad) of a constant attitude bias, estimated as three
+        states; 0: no bias states.
     """
 
     accel_sigma_m_s2: float = 0.1
@@ -170,6 +211,8 @@ class EKFConfig:
     max_features: int = 1000
     marginalise_after_frames: int | None = None
     min_depth_m: float = 1.0
+    attitude_noise_sigma_rad: float = 0.0
+    attitude_bias_sigma_rad: float = 0.0
 
     def __post_init__(self) -> None:
         def finite(name: str, v: float) -> float:
@@ -186,6 +229,10 @@ class EKFConfig:
                 raise ConfigError(f"EKFConfig.{name} must be > 0; got {getattr(self, name)}")
         if not (0.0 < finite("gate_probability", self.gate_probability) <= 1.0):
             raise ConfigError(f"gate_probability must be in (0, 1]; got {self.gate_probability}")
+        for name in ("attitude_noise_sigma_rad", "attitude_bias_sigma_rad"):
+            if not (0.0 <= finite(name, getattr(self, name)) <= 0.2):
+                raise ConfigError(f"EKFConfig.{name} must be in [0, 0.2] rad; got "
+                                  f"{getattr(self, name)}")
         if finite("min_depth_m", self.min_depth_m) <= 0:
             raise ConfigError(f"min_depth_m must be > 0 m; got {self.min_depth_m}")
         if not _is_int(self.max_features) or self.max_features < 1:
@@ -412,6 +459,44 @@ def measurement_model(
     return z, J @ R, depth
 
 
+def small_rotation(rotation_vector: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector ``phi`` (rad), Rodrigues' formula:
+    ``I + sin t [u]x + (1 - cos t) [u]x^2``, ``t = |phi|``, ``u = phi / t``."""
+    phi = np.asarray(rotation_vector, dtype=float).reshape(3)
+    t = float(np.linalg.norm(phi))
+    if t == 0.0:
+        return np.eye(3)
+    k = _skew(phi / t)
+    return np.eye(3) + np.sin(t) * k + (1.0 - np.cos(t)) * (k @ k)
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """``[v]x`` (3x3) or a stack ``(M, 3, 3)`` of them."""
+    v = np.asarray(v, dtype=float)
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+def attitude_jacobian(
+    attitude_R: np.ndarray,  # noqa: N803
+    a_mat: np.ndarray,
+    relative_position_m: np.ndarray,
+) -> np.ndarray:
+    """``dz / dd`` (M, 2, 3) of the normalised image coordinates with respect to a small
+    rotation ``d`` of the camera frame (rad, camera axes; true attitude ``(I + [d]x) R``).
+
+    ``r = R (X_F - X_c)`` moves by ``d x r = -[r]x d``, so ``dz / dd = -(dh / dr) [r]x`` with
+    ``dh / dr = A R^T`` (``A`` from :func:`measurement_model`, ``R`` orthonormal).
+    """
+    R = np.asarray(attitude_R, dtype=float)  # noqa: N806
+    rel = np.atleast_2d(np.asarray(relative_position_m, dtype=float))
+    r = rel @ R.T
+    return -np.einsum("mij,jk,mkl->mil", np.asarray(a_mat, dtype=float), R.T, _skew(r))
+
+
 # --------------------------------------------------------------------------------------------
 # The filter
 # --------------------------------------------------------------------------------------------
@@ -427,6 +512,7 @@ class _Gated:
     prior_cov: dict[int, np.ndarray]  # new craters: their prior covariance (m^2, MCMF)
     a: np.ndarray  # (m, 2, 3) per m, measurement Jacobians A_i (0 behind the camera)
     y: np.ndarray  # (m, 2) innovations, normalised image coordinates
+    d: np.ndarray | None = None  # (m, 2, 3) per rad, dz/d(attitude error); None: exact attitude
 
 
 class CraterEKF:
@@ -477,13 +563,19 @@ class CraterEKF:
         self._camera = camera
         self._config = cfg
         self._r_var = cfg.measurement_sigma(camera) ** 2
-        cap = _NC + 3 * min(_CHUNK_FEATURES, cfg.max_features)
+        # attitude-bias states at 6:9 when modelled; features start at self._f0
+        self._att = cfg.attitude_bias_sigma_rad > 0
+        self._att_noise = cfg.attitude_noise_sigma_rad > 0
+        self._f0 = _NC + (3 if self._att else 0)
+        cap = self._f0 + 3 * min(_CHUNK_FEATURES, cfg.max_features)
         self._x = np.zeros(cap)
         self._P = np.zeros((cap, cap), order="F")  # lower triangle is authoritative
         self._x[:3] = v
         self._x[3:6] = p
         self._P[:_NC, :_NC] = p0
-        self._n = _NC
+        if self._att:
+            self._P[_NC:_NC + 3, _NC:_NC + 3] = cfg.attitude_bias_sigma_rad ** 2 * np.eye(3)
+        self._n = self._f0
         self._ids: list[Hashable] = []
         self._index: dict[Hashable, int] = {}
         self._first_seen: list[int] = []
@@ -533,8 +625,25 @@ class CraterEKF:
         return self._sym_outer(np.arange(3))
 
     @property
+    def attitude_bias(self) -> np.ndarray:
+        """Estimated attitude bias ``b`` (rad, camera axes; true attitude ``Rot(b) R_told``);
+        zeros when the filter has no bias states."""
+        return self._x[_NC:_NC + 3].copy() if self._att else np.zeros(3)
+
+    @property
+    def attitude_bias_covariance(self) -> np.ndarray:
+        """Covariance (3x3, rad^2) of :attr:`attitude_bias`; zeros without bias states."""
+        return self._sym_outer(np.arange(_NC, _NC + 3)) if self._att else np.zeros((3, 3))
+
+    def corrected_attitude(self, attitude_R: np.ndarray) -> np.ndarray:  # noqa: N803
+        """The told attitude (MCMF -> camera) corrected by the estimated bias,
+        ``Rot(b_hat) R_told`` (the told one itself without bias states)."""
+        R = _rotation(attitude_R)  # noqa: N806
+        return small_rotation(self._x[_NC:_NC + 3]) @ R if self._att else R
+
+    @property
     def state(self) -> np.ndarray:
-        """Full state vector ``[V, X, X_F1, ...]`` (copy)."""
+        """Full state vector ``[V, X, (b,) X_F1, ...]`` (copy)."""
         return self._x[: self._n].copy()
 
     @property
@@ -568,12 +677,12 @@ class CraterEKF:
     def feature_position(self, catalog_id: Hashable) -> np.ndarray:
         """Estimated MCMF position (m) of a tracked crater."""
         k = self._feature(catalog_id)
-        return self._x[_NC + 3 * k : _NC + 3 * k + 3].copy()
+        return self._x[self._f0 + 3 * k : self._f0 + 3 * k + 3].copy()
 
     def feature_covariance(self, catalog_id: Hashable) -> np.ndarray:
         """Covariance (3x3, m^2, MCMF) of a tracked crater's position."""
         k = self._feature(catalog_id)
-        return self._sym_outer(np.arange(_NC + 3 * k, _NC + 3 * k + 3))
+        return self._sym_outer(np.arange(self._f0 + 3 * k, self._f0 + 3 * k + 3))
 
     def nees(self, true_velocity: np.ndarray, true_position: np.ndarray) -> float:
         """Normalised estimation error squared of the camera state (6 degrees of freedom).
@@ -638,7 +747,8 @@ class CraterEKF:
         Parameters
         ----------
         attitude_R : array_like, shape (3, 3)
-            Known MCMF -> camera rotation at the frame.
+            Told MCMF -> camera rotation at the frame (exact, or the star tracker's: the
+            filter corrects it by its bias estimate, :meth:`corrected_attitude`).
         observations : iterable
             :class:`CraterObservation` or tuples ``(catalog_id, pixel_xy (2,) px,
             catalog_position_m (3,) MCMF m[, covariance_m2 (3, 3)])``. Each catalog id at most
@@ -662,7 +772,7 @@ class CraterEKF:
         :meth:`_add_features`, :meth:`_fuse` (the batch Joseph update) and
         :meth:`_marginalise_stale` (craters unseen for ``marginalise_after_frames``).
         """
-        R = _rotation(attitude_R)  # noqa: N806
+        R = self.corrected_attitude(attitude_R)  # noqa: N806
         ids, pix, cat, covs = _parse_observations(observations)
         self._frame += 1
         frame = self._frame
@@ -678,7 +788,8 @@ class CraterEKF:
             self._add_features([(ids[i], cat[i], gated.prior_cov[i]) for i in new_ok], frame)
 
         acc = [i for i in range(len(ids)) if not reasons[i]]
-        total_nis = self._fuse([ids[i] for i in acc], gated.a[acc], gated.y[acc], frame)
+        total_nis = self._fuse([ids[i] for i in acc], gated.a[acc], gated.y[acc], frame,
+                               None if gated.d is None else gated.d[acc])
         marginalised.extend(self._marginalise_stale(frame))
 
         report = UpdateReport(
@@ -730,9 +841,11 @@ class CraterEKF:
         prior_cov: dict[int, np.ndarray] = {}
         a_all = np.zeros((m, 2, 3))
         y_all = np.zeros((m, 2))
+        d_all = np.zeros((m, 2, 3)) if (self._att or self._att_noise) else None
         if m:
             means, sig, prior_cov = self._feature_priors(ids, cat, covs, new)
-            zhat, a_mat, depth = measurement_model(R, means - self._x[3:6])
+            rel = means - self._x[3:6]
+            zhat, a_mat, depth = measurement_model(R, rel)
             front = depth >= cfg.min_depth_m
             f = self._camera.focal_px
             z = (pix - np.array([self._camera.cx, self._camera.cy])) / f
@@ -742,6 +855,9 @@ class CraterEKF:
             s = np.einsum("mij,mjk,mlk->mil", a_all, sig, a_all)
             s[:, 0, 0] += self._r_var
             s[:, 1, 1] += self._r_var
+            if d_all is not None:
+                d_all[front] = attitude_jacobian(R, a_mat[front], rel[front])
+                s += self._attitude_terms(ids, new, a_all, d_all)
             det = s[:, 0, 0] * s[:, 1, 1] - s[:, 0, 1] * s[:, 1, 0]
             y0, y1 = y_all[:, 0], y_all[:, 1]
             quad = y0 * y0 * s[:, 1, 1] - y0 * y1 * (s[:, 0, 1] + s[:, 1, 0]) + y1 * y1 * s[:, 0, 0]
@@ -753,7 +869,29 @@ class CraterEKF:
                     reasons[i] = "behind camera"
                 elif not nis[i] <= thr:
                     reasons[i] = "gate"
-        return _Gated(innov_px, nis, tuple(reasons), prior_cov, a_all, y_all)
+        return _Gated(innov_px, nis, tuple(reasons), prior_cov, a_all, y_all, d_all)
+
+    def _attitude_terms(self, ids: list[Hashable], new: np.ndarray, a: np.ndarray,
+                        d: np.ndarray) -> np.ndarray:
+        """Per-crater (m, 2, 2) part of ``S_i`` from the attitude error: the white noise's
+        ``D_i sigma_n^2 D_i^T`` and, with bias states, ``D_i P_bb D_i^T`` plus the cross terms
+        ``A_i C_i D_i^T + D_i C_i^T A_i^T``, ``C_i = cov(X_Fi - X_c, b)`` (a new crater is
+        uncorrelated with the bias: ``C_i = -P_cb``)."""
+        cfg = self._config
+        out = cfg.attitude_noise_sigma_rad ** 2 * np.einsum("mij,mkj->mik", d, d)
+        if self._att:
+            bi = np.arange(_NC, _NC + 3)
+            pbb = self._sym_outer(bi)
+            pcb = self._sym(_POS[:, None], bi[None, :])
+            c = np.broadcast_to(-pcb, (len(ids), 3, 3)).copy()
+            known = np.flatnonzero(~new)
+            if known.size:
+                fc = np.array([self._f0 + 3 * self._index[ids[i]] for i in known])[:, None] \
+                    + np.arange(3)
+                c[known] += self._sym(fc[:, :, None], bi[None, None, :])
+            ac = np.einsum("mij,mjk,mlk->mil", a, c, d)
+            out += ac + np.transpose(ac, (0, 2, 1)) + np.einsum("mij,jk,mlk->mil", d, pbb, d)
+        return out
 
     def _feature_priors(
         self,
@@ -777,7 +915,7 @@ class CraterEKF:
         prior_cov: dict[int, np.ndarray] = {}
         known = np.flatnonzero(~new)
         if known.size:
-            starts = np.array([_NC + 3 * self._index[ids[i]] for i in known])
+            starts = np.array([self._f0 + 3 * self._index[ids[i]] for i in known])
             fc = starts[:, None] + np.arange(3)
             means[known] = self._x[fc]
             pff = self._sym(fc[:, :, None], fc[:, None, :])
@@ -821,7 +959,8 @@ class CraterEKF:
             new_ok = new_ok[:room]
         return new_ok, refused, marginalised
 
-    def _fuse(self, ids: list[Hashable], a: np.ndarray, y: np.ndarray, frame: int) -> float:
+    def _fuse(self, ids: list[Hashable], a: np.ndarray, y: np.ndarray, frame: int,
+              d: np.ndarray | None = None) -> float:
         """Step 4 of :meth:`update`: the batch Joseph update with the accepted craters.
 
         ``ids`` the accepted craters (all in the state by now), ``a`` (k, 2, 3) their
@@ -829,19 +968,33 @@ class CraterEKF:
         coordinates). ``H`` has ``-A_i`` on the camera position and ``A_i`` on crater ``i``;
         only those ``3 + 3 k`` columns enter (:meth:`_joseph_update`). Marks the craters seen
         at ``frame``. Returns the joint NIS (0 when ``ids`` is empty).
+
+        ``d`` (k, 2, 3): the Jacobians on the attitude error (module docstring), when it is
+        modelled: the bias states' columns of ``H``, and the white noise's shared covariance
+        ``D sigma_n^2 D^T`` added to the frame's ``R``.
         """
         if not ids:
             return 0.0
         na = len(ids)
-        cols = np.empty(3 + 3 * na, dtype=np.intp)
+        extra = 3 if (d is not None and self._att) else 0
+        cols = np.empty(3 + 3 * na + extra, dtype=np.intp)
         cols[:3] = _POS
-        ha = np.zeros((2 * na, 3 + 3 * na))
+        ha = np.zeros((2 * na, 3 + 3 * na + extra))
         for j, cid in enumerate(ids):
             k = self._index[cid]
-            cols[3 + 3 * j : 6 + 3 * j] = _NC + 3 * k + np.arange(3)
+            cols[3 + 3 * j : 6 + 3 * j] = self._f0 + 3 * k + np.arange(3)
             ha[2 * j : 2 * j + 2, :3] = -a[j]
             ha[2 * j : 2 * j + 2, 3 + 3 * j : 6 + 3 * j] = a[j]
-        total_nis = self._joseph_update(cols, ha, self._r_var, y.reshape(-1))
+        r: float | np.ndarray = self._r_var
+        if d is not None:
+            dd = d.reshape(2 * na, 3)
+            if extra:
+                cols[3 + 3 * na:] = np.arange(_NC, _NC + 3)
+                ha[:, 3 + 3 * na:] = dd
+            if self._att_noise:
+                r = (self._r_var * np.eye(2 * na)
+                     + self._config.attitude_noise_sigma_rad ** 2 * (dd @ dd.T))
+        total_nis = self._joseph_update(cols, ha, r, y.reshape(-1))
         for cid in ids:
             k = self._index[cid]
             self._last_seen[k] = frame
@@ -909,7 +1062,9 @@ class CraterEKF:
         if not drop:
             return
         keep = [k for k in range(len(self._ids)) if k not in drop]
-        idx = np.concatenate([_CAM] + [_NC + 3 * k + np.arange(3) for k in keep]).astype(np.intp)
+        head = np.arange(self._f0)  # the camera block and the attitude-bias states
+        idx = np.concatenate([head] + [self._f0 + 3 * k + np.arange(3)
+                                       for k in keep]).astype(np.intp)
         n = idx.size
         cap = self._capacity_for(n)
         p_new = np.zeros((cap, cap), order="F")
@@ -949,8 +1104,8 @@ class CraterEKF:
 
     def _capacity_for(self, n: int) -> int:
         """Storage size for ``n`` states: room for a few percent more craters (>= 16)."""
-        max_n = _NC + 3 * self._config.max_features
-        chunk = 3 * max(_CHUNK_FEATURES, (n - _NC) // 96)
+        max_n = self._f0 + 3 * self._config.max_features
+        chunk = 3 * max(_CHUNK_FEATURES, (n - self._f0) // 96)
         return min(n + chunk, max_n)
 
     def _add_features(

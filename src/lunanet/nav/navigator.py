@@ -291,6 +291,9 @@ class NavEstimate:
         or ``"reacquiring"`` (coasting after a divergence), after this frame.
     events : tuple of NavEvent
         What happened at this frame (divergence, reset, acquisition, ...).
+    attitude_bias_rad, attitude_bias_sigma_rad : numpy.ndarray, shape (3,), or None
+        The filter's attitude-bias estimate and its 1-sigma (rad, camera axes;
+        :attr:`lunanet.nav.ekf.CraterEKF.attitude_bias`); None without bias states.
     """
 
     frame: int
@@ -306,6 +309,8 @@ class NavEstimate:
     timing_ms: dict
     mode: str = "tracking"
     events: tuple[NavEvent, ...] = ()
+    attitude_bias_rad: np.ndarray | None = None
+    attitude_bias_sigma_rad: np.ndarray | None = None
 
     @property
     def position_sigma_m(self) -> np.ndarray:
@@ -507,10 +512,15 @@ class Navigator:
             pos = self.ekf.position.copy()
             vel = self.ekf.velocity.copy()
             cov = self.ekf.covariance.copy()
+        bias = bias_sig = None
+        if self.ekf is not None and self.config.ekf.attitude_bias_sigma_rad > 0:
+            bias = self.ekf.attitude_bias
+            bias_sig = np.sqrt(np.diag(self.ekf.attitude_bias_covariance))
         return NavEstimate(frame=self._frame, t=self._t, position=pos, velocity=vel,
                            covariance=cov, detections=tuple(dets), matches=tuple(matches),
                            accepted_ids=tuple(accepted), report=report, match_result=result,
-                           timing_ms=timing, mode=self._mode, events=tuple(events))
+                           timing_ms=timing, mode=self._mode, events=tuple(events),
+                           attitude_bias_rad=bias, attitude_bias_sigma_rad=bias_sig)
 
     def step(
         self,
@@ -570,7 +580,9 @@ class Navigator:
                 # reset from an identification (its craters are not fused again), or coasting
                 return self._estimate(dets, (), (), None, None, timing, events)
             # identification refused, covariance inflated: track with the wide prior
-        pose = Pose(self.ekf.position, attitude)
+        # the told attitude corrected by the filter's bias estimate (the told one itself when
+        # the attitude is exact)
+        pose = Pose(self.ekf.position, self.ekf.corrected_attitude(attitude))
         result: MatchResult | None = None
         matches: tuple[Match, ...] = ()
         sigma_h = self.catalog_sigma_m
@@ -580,7 +592,7 @@ class Navigator:
                 self.catalog,
                 self.camera,
                 pose,
-                position_sigma_m=self.ekf.position_covariance,
+                position_sigma_m=self._prediction_covariance(),
                 config=self._match_config,
                 seed=self.seed * 1_000_003 + self._frame,
                 catalog_sigma_m=None if self._constant_error else sigma_h,
@@ -619,6 +631,21 @@ class Navigator:
             if events:
                 events = events + self._reacquire(dets, attitude, timing)[0]
         return self._estimate(dets, matches, accepted, report, result, timing, events)
+
+    def _prediction_covariance(self) -> np.ndarray:
+        """The camera position covariance the matcher predicts with (m^2, MCMF): the filter's,
+        plus, when the attitude is uncertain, the ground shift of that uncertainty: a tilt
+        ``d`` moves the ground seen at altitude ``h`` by ``h d`` horizontally, so
+        ``h^2 (sigma_n^2 + tr(P_bb) / 3) (I - u u^T)`` is added (``u`` the local vertical)."""
+        pc = self.ekf.position_covariance
+        e = self.config.ekf
+        if e.attitude_noise_sigma_rad == 0 and e.attitude_bias_sigma_rad == 0:
+            return pc
+        p = self.ekf.position
+        h = max(float(np.linalg.norm(p)) - moon.RADIUS_M, 0.0)
+        var = e.attitude_noise_sigma_rad ** 2 + np.trace(self.ekf.attitude_bias_covariance) / 3
+        u = p / np.linalg.norm(p)
+        return pc + h * h * var * (np.eye(3) - np.outer(u, u))
 
     # ------------------------------------------------------------------ recovery
 

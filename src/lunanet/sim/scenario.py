@@ -67,6 +67,10 @@ __all__ = [
     "ScenarioConfig",
     "SourceErrorConfig",
     "SunConfig",
+    "AttitudeConfig",
+    "DESCENT_FRAMES",
+    "TRAJECTORY_KINDS",
+    "TrajectoryConfig",
     "MAX_DT_S",
     "WORLD_KINDS",
     "WorldConfig",
@@ -74,6 +78,10 @@ __all__ = [
 ]
 
 WORLD_KINDS = ("real", "synthetic")
+TRAJECTORY_KINDS = ("orbit", "descent")
+DESCENT_FRAMES = 240
+"""Frames of a descent scenario that sets none: the last 10 minutes before periapsis at the
+default 2.5 s (240 frames; ``frames`` set anywhere wins)."""
 INIT_KINDS = ("truth", "perturbed", "lost")
 
 MAX_DT_S = 60.0
@@ -111,6 +119,84 @@ class OrbitConfig(_Model):
         if self.alt_km_min > self.alt_km_max:
             raise ValueError("alt_km_min must not exceed alt_km_max")
         return self
+
+
+class TrajectoryConfig(_Model):
+    """Which trajectory a trial flies (``[trajectory]``; CLI ``--trajectory``).
+
+    ``kind = "orbit"`` (the default): the near-circular orbits of ``[orbit]``, as before.
+    ``kind = "descent"``: a descent orbit (:class:`lunanet.orbit.DescentConditions`), the
+    Keplerian ellipse left by a descent-orbit insertion burn at ``apoapsis_alt_km`` that
+    lowers the periapsis to ``periapsis_alt_km``; the trial's ``frames`` (``dt_s`` apart; a
+    descent scenario that sets no ``frames`` gets :data:`DESCENT_FRAMES`) are the last ones
+    before periapsis, the last frame at periapsis. The periapsis lies over the box
+    ``periapsis_box_deg`` (``[lat_min, lat_max, lon_min, lon_max]``, deg; default the GLD100
+    256 px/deg training block S15_N00_W015_E000), drawn uniformly inside it (less
+    ``periapsis_margin_deg``) per trajectory seed, or exactly at ``periapsis_lat_deg`` /
+    ``periapsis_lon_deg`` when both are given; the heading there is ``heading_deg`` (deg from
+    north towards east) or, when not given, drawn uniformly among the headings whose whole
+    descent (every frame's footprint) lies inside the terrain and the map's dense coverage.
+    Truth dynamics of the descent are two-body (``j2 = false``, the Keplerian ellipse itself)
+    or two-body + J2 (``j2 = true``). Left out of the TOML and the digest at its defaults.
+    """
+
+    kind: Literal["orbit", "descent"] = "orbit"
+    apoapsis_alt_km: float = _finite(100.0, ge=10.0, le=5000.0)
+    periapsis_alt_km: float = _finite(20.0, ge=5.0, le=5000.0)
+    periapsis_box_deg: tuple[float, float, float, float] = (-15.0, 0.0, -15.0, 0.0)
+    periapsis_margin_deg: float = _finite(1.0, ge=0.0, le=30.0)
+    periapsis_lat_deg: float | None = _finite(None, ge=-90.0, le=90.0)
+    periapsis_lon_deg: float | None = _finite(None, ge=-360.0, le=360.0)
+    heading_deg: float | None = _finite(None, ge=-360.0, le=360.0)
+    j2: bool = False
+
+    @model_validator(mode="after")
+    def _consistent(self) -> TrajectoryConfig:
+        if self.periapsis_alt_km > self.apoapsis_alt_km:
+            raise ValueError("periapsis_alt_km must not exceed apoapsis_alt_km")
+        la0, la1, lo0, lo1 = self.periapsis_box_deg
+        if not (all(math.isfinite(v) for v in self.periapsis_box_deg) and -90 <= la0 < la1 <= 90
+                and lo0 < lo1 <= lo0 + 360):
+            raise ValueError(f"periapsis_box_deg must be [lat_min, lat_max, lon_min, lon_max] "
+                             f"deg with lat_min < lat_max and lon_min < lon_max; got "
+                             f"{list(self.periapsis_box_deg)}")
+        if (self.periapsis_lat_deg is None) != (self.periapsis_lon_deg is None):
+            raise ValueError("give both periapsis_lat_deg and periapsis_lon_deg, or neither")
+        return self
+
+
+STAR_TRACKER_NOISE_DEG = 0.01
+"""Star tracker white noise, 1-sigma per axis (deg): the figure of issue 27."""
+STAR_TRACKER_BIAS_DEG = 0.02
+"""Star tracker slow bias, 1-sigma per axis (deg), one draw per trajectory."""
+
+
+class AttitudeConfig(_Model):
+    """Attitude knowledge (``[attitude]``): what the navigation filter is told.
+
+    ``star_tracker = false`` (the default): the exact attitude, as every run before it (the
+    section is then left out of the TOML and the digest). ``star_tracker = true``: the
+    attitude comes from a star tracker whose error, a small rotation of the camera frame
+    (camera axes), is ``b + n_k``: a bias ``b ~ N(0, bias_deg^2 I)`` drawn once per trajectory
+    (seeded; constant over the few minutes of a trajectory: the "slow" bias) plus white noise
+    ``n_k ~ N(0, noise_deg^2 I)`` per frame. ``estimate``: whether the filter carries the bias
+    as states and the noise as a shared per-frame measurement error
+    (:class:`lunanet.nav.ekf.EKFConfig`); false: it is told nothing (the errors go unmodelled,
+    to measure what they cost).
+    """
+
+    star_tracker: bool = False
+    noise_deg: float = _finite(STAR_TRACKER_NOISE_DEG, ge=0.0, le=10.0)
+    bias_deg: float = _finite(STAR_TRACKER_BIAS_DEG, ge=0.0, le=10.0)
+    estimate: bool = True
+
+    @property
+    def noise_rad(self) -> float:
+        return math.radians(self.noise_deg) if self.star_tracker else 0.0
+
+    @property
+    def bias_rad(self) -> float:
+        return math.radians(self.bias_deg) if self.star_tracker else 0.0
 
 
 class CameraConfig(_Model):
@@ -586,6 +672,8 @@ class ScenarioConfig(_Model):
         "(the paper: 100 trajectories at standard brightness, 20 at 0.7 and 1.3); None: all.",
     )
     orbit: OrbitConfig = OrbitConfig()
+    trajectory: TrajectoryConfig = TrajectoryConfig()
+    attitude: AttitudeConfig = AttitudeConfig()
     camera: CameraConfig = CameraConfig()
     sun: SunConfig = SunConfig()
     world: WorldConfig = WorldConfig()
@@ -602,6 +690,27 @@ class ScenarioConfig(_Model):
         if self.recovery.enabled is not None:
             return self.recovery.enabled
         return self.init == "lost" or self.faults.enabled
+
+    @model_validator(mode="before")
+    @classmethod
+    def _descent_frames(cls, data):
+        # A descent scenario that sets no frames flies DESCENT_FRAMES (the last 10 minutes
+        # before periapsis at 2.5 s), whether it comes from TOML, the CLI or Python.
+        if isinstance(data, dict) and "frames" not in data:
+            t = data.get("trajectory")
+            kind = t if isinstance(t, str) else (t.get("kind") if isinstance(t, dict)
+                                                 else getattr(t, "kind", None))
+            if isinstance(kind, str) and kind.strip().lower() == "descent":
+                data = {**data, "frames": DESCENT_FRAMES}
+        return data
+
+    @field_validator("trajectory", mode="before")
+    @classmethod
+    def _trajectory_shorthand(cls, v):
+        # ``trajectory = "descent"`` names the kind only.
+        if isinstance(v, str):
+            return {"kind": v.strip().lower()}
+        return v
 
     @field_validator("world", mode="before")
     @classmethod
@@ -661,7 +770,7 @@ class ScenarioConfig(_Model):
         data = self._dump()
         if data["world"].get("kind") == "synthetic":
             del data["world"]["kind"]
-        for name in ("match", "faults", "recovery"):
+        for name in ("match", "faults", "recovery", "trajectory", "attitude"):
             section = getattr(self, name).model_dump(mode="json", exclude_defaults=True)
             if section:
                 data[name] = section
@@ -692,7 +801,9 @@ class ScenarioConfig(_Model):
         ``[recovery]`` at its defaults."""
         data = self.model_dump(mode="json", exclude_none=True)
         for name, default in (("match", MatchSection()), ("faults", FaultsConfig()),
-                              ("recovery", RecoveryConfig()), ("map", MapConfig())):
+                              ("recovery", RecoveryConfig()), ("map", MapConfig()),
+                              ("trajectory", TrajectoryConfig()),
+                              ("attitude", AttitudeConfig())):
             if getattr(self, name) == default:
                 del data[name]
         return data
@@ -748,7 +859,9 @@ def load_config(path: str | Path | None = None, *, missing_world_kind: str | Non
 
     Overrides use top-level field names (``frames=60``, ``detectors=("lunanet",)``), plus
     ``world="real" | "synthetic"`` (the world kind, kept with the file's other ``[world]``
-    settings) and ``dem_dir`` (the real world's DEM folder).
+    settings), ``dem_dir`` (the real world's DEM folder), ``trajectory="orbit" | "descent"``
+    (the ``[trajectory]`` kind, kept with the file's other settings), ``attitude_noise_deg``,
+    ``attitude_bias_deg`` (either turns ``[attitude] star_tracker`` on) and ``star_tracker``.
     ``missing_world_kind`` is the world kind of a file that names none (``"synthetic"`` for
     run folders written before the world switch); ``None``: the default, ``"real"``.
     Relative ``[world] dem_dir`` and ``[map] data_dir`` in the file are read against the
@@ -788,6 +901,28 @@ def load_config(path: str | Path | None = None, *, missing_world_kind: str | Non
             raise ConfigError(f"map must be a table with source = one of head-povilaitis, "
                               f"lu1319381, auto; got {section!r}")
         data["map"] = {**section, "source": check_map_name(map_source)}
+    trajectory = overrides.pop("trajectory", None)
+    if trajectory is not None:
+        if not isinstance(trajectory, str) or trajectory.strip().lower() not in TRAJECTORY_KINDS:
+            raise ConfigError(f"unknown trajectory {trajectory!r}; accepted: "
+                              f"{', '.join(TRAJECTORY_KINDS)}")
+        section = data.get("trajectory", {})
+        section = {"kind": section} if isinstance(section, str) else section
+        if not isinstance(section, dict):
+            raise ConfigError(f"trajectory must be a table or one of "
+                              f"{', '.join(TRAJECTORY_KINDS)}; got {section!r}")
+        data["trajectory"] = {**section, "kind": trajectory.strip().lower()}
+    att = {k: overrides.pop(f"attitude_{k}", None) for k in ("noise_deg", "bias_deg")}
+    star = overrides.pop("star_tracker", None)
+    if star is not None or any(v is not None for v in att.values()):
+        section = data.get("attitude", {})
+        if not isinstance(section, dict):
+            raise ConfigError(f"attitude must be a table (star_tracker, noise_deg, bias_deg); "
+                              f"got {section!r}")
+        # An attitude error given on its own turns the star tracker on.
+        section = {**section, **{k: v for k, v in att.items() if v is not None},
+                   "star_tracker": True if star is None else bool(star)}
+        data["attitude"] = section
     if kind is not None:
         if not isinstance(kind, str) or kind.strip().lower() not in WORLD_KINDS:
             raise ConfigError(f"unknown world {kind!r}; accepted: {', '.join(WORLD_KINDS)}")

@@ -87,8 +87,10 @@ __all__ = [
 
 # Random streams, keyed on [seed, stream]: a new stream never shifts an existing one.
 _ORBIT, _SUN, _IMU, _INIT, _RENDER, _TRUTH_DET, _MATCH = range(7)
-# 7 is lunanet.sim.faults.FAULT_STREAM; 8: the coarse altitude of a lost start.
+# 7 is lunanet.sim.faults.FAULT_STREAM; 8: the coarse altitude of a lost start; 9: the
+# star tracker's attitude errors.
 _LOST_ALT = 8
+_ATTITUDE = 9
 
 
 @lru_cache(maxsize=4)
@@ -228,6 +230,8 @@ def check_daylight(config: ScenarioConfig, positions: np.ndarray | None = None,
         Saying where the sun sets and how many frames are accepted.
     """
     if positions is None or sun_dir is None:
+        if getattr(config.trajectory, "kind", "orbit") == "descent":
+            return  # each descent draws its sun until all of it is in daylight
         if config.frames > daylight_frames(config):
             raise ConfigError(
                 f"trajectories of {config.frames} frames can reach the night side (the sun "
@@ -256,6 +260,46 @@ class TrajectorySetup:
         duration = (c.frames - 1) * c.dt_s
         self.camera = Camera(c.camera.width, c.camera.height, c.camera.fov_deg)
         self.world = scenario_world(c)
+        self.descent = None
+        if c.trajectory.kind == "descent":
+            self._setup_descent()
+        else:
+            self._setup_orbit()
+        self.poses = [
+            nadir_pose(p, v)
+            for p, v in zip(self.trajectory.position, self.trajectory.velocity, strict=True)
+        ]
+        self.attitude_errors = None
+        if c.attitude.star_tracker:
+            from lunanet.sim.descent import draw_attitude_errors
+
+            self.attitude_errors = draw_attitude_errors(
+                [seed, _ATTITUDE], c.frames, noise_rad=c.attitude.noise_rad,
+                bias_rad=c.attitude.bias_rad)
+        self._setup_filter_start()
+
+    def told_attitude(self, k: int) -> np.ndarray:
+        """The attitude (MCMF -> camera) the navigator is told at frame ``k``: the true one,
+        or the star tracker's (``[attitude]``; :class:`lunanet.sim.descent.AttitudeErrors`)."""
+        r = self.poses[k].R
+        return r if self.attitude_errors is None else self.attitude_errors.told(k, r)
+
+    def _setup_descent(self) -> None:
+        """The descent trajectory and its sun (:mod:`lunanet.sim.descent`)."""
+        from lunanet.orbit import InitialConditions
+        from lunanet.sim.descent import descent_sun, plan_descent
+
+        c, seed = self.config, self.seed
+        self.descent, self.trajectory = plan_descent(
+            c, seed, np.random.default_rng([seed, _ORBIT]), self.world, self.camera)
+        alt0 = (float(np.linalg.norm(self.trajectory.position[0])) - moon.RADIUS_M) / 1e3
+        # the record's "alt_km": the altitude of the first frame (angles unused)
+        self.initial_conditions = InitialConditions(max(alt0, 5.0), 0.0, 0.0, 0.0)
+        self.sun_dir = descent_sun(c, np.random.default_rng([seed, _SUN]), self.trajectory)
+
+    def _setup_orbit(self) -> None:
+        c, seed = self.config, self.seed
+        duration = (c.frames - 1) * c.dt_s
         coverage = trajectory_coverage(self.world)
         kwargs = {}
         if coverage is not None:
@@ -290,10 +334,9 @@ class TrajectorySetup:
         east, north, up = moon.enu_frame(lat, lon)
         self.sun_dir = np.cos(el) * (np.sin(az) * east + np.cos(az) * north) + np.sin(el) * up
         check_daylight(c, self.trajectory.position, self.sun_dir, seed=self.seed)
-        self.poses = [
-            nadir_pose(p, v)
-            for p, v in zip(self.trajectory.position, self.trajectory.velocity, strict=True)
-        ]
+
+    def _setup_filter_start(self) -> None:
+        c, seed = self.config, self.seed
         ri = np.random.default_rng([seed, _IMU])
         self.accel_measured = self.trajectory.acceleration + ri.normal(
             0.0, c.filter.accel_sigma_m_s2, self.trajectory.acceleration.shape
@@ -378,6 +421,12 @@ class TrajectorySetup:
         ``tuned=False``: without the filter's tuning factors (the figures the bound uses)."""
         cfg = self.config.filter.navigator_config(detector, self.world_kind, self.config.match,
                                                   tuned=tuned)
+        att = self.config.attitude
+        # the filter models the star tracker's errors when told to (``estimate``); the bound
+        # (``tuned=False``) always has the true error model
+        if att.star_tracker and (att.estimate or not tuned):
+            cfg = replace(cfg, ekf=replace(cfg.ekf, attitude_noise_sigma_rad=att.noise_rad,
+                                           attitude_bias_sigma_rad=att.bias_rad))
         rp = self.recovery_params()
         return cfg if rp is None else replace(cfg, recovery=rp)
 
@@ -405,6 +454,7 @@ class _Recorder:
         self.events: list[dict] = []
         self.spurious: list = []
         self.plan: FaultPlan | None = None
+        self.bias_est: tuple[np.ndarray, np.ndarray] | None = None
         # The bound's crater priors: the measured landmark error model (None: the constant
         # sigma), without the filter's tuning factors: the bound is of the noise the
         # detections have, not of what the filter assumes.
@@ -423,6 +473,8 @@ class _Recorder:
         self.nees[k] = (float(err @ np.linalg.solve(est.covariance, err))
                         if np.all(np.isfinite(est.covariance)) else np.nan)  # lost: no state
         self.events.extend(e.as_dict() for e in getattr(est, "events", ()))
+        if getattr(est, "attitude_bias_rad", None) is not None:
+            self.bias_est = (est.attitude_bias_rad, est.attitude_bias_sigma_rad)
         self.detected[k] = len(est.detections)
         accepted = set(est.accepted_ids)
         self.matched[k] = len(accepted)
@@ -483,8 +535,40 @@ class _Recorder:
                     sun_at(s.sun_dir, s.trajectory.position[s.config.frames // 2]).elevation_deg
                 ),
                 **self._recovery_meta(),
+                **self._descent_meta(),
             },
         )
+
+    def _descent_meta(self) -> dict:
+        """``trajectory`` (a descent: its elements, first and last altitude) and ``attitude``
+        (a star tracker: the assumed error model, the true errors drawn, the filter's final
+        bias estimate); empty for an orbit with the exact attitude (records as before)."""
+        s = self.setup
+        out: dict = {}
+        if s.descent is not None:
+            d = s.descent
+            alt = (np.linalg.norm(s.trajectory.position, axis=1) - moon.RADIUS_M) / 1e3
+            out["trajectory"] = {
+                "kind": "descent", "apoapsis_alt_km": d.apoapsis_alt_km,
+                "periapsis_alt_km": d.periapsis_alt_km,
+                "periapsis_lat_deg": d.periapsis_lat_deg,
+                "periapsis_lon_deg": d.periapsis_lon_deg, "heading_deg": d.heading_deg,
+                "duration_s": d.duration_s, "first_alt_km": float(alt[0]),
+                "last_alt_km": float(alt[-1]),
+                "insertion_delta_v_m_s": d.insertion_delta_v_m_s,
+                "two_body": not s.config.trajectory.j2}
+        if s.attitude_errors is not None:
+            a = s.config.attitude
+            rec = {"assumed": {"noise_deg": a.noise_deg if a.estimate else 0.0,
+                               "bias_deg": a.bias_deg if a.estimate else 0.0,
+                               "estimated": a.estimate},
+                   "true": {"noise_sigma_deg": a.noise_deg, "bias_sigma_deg": a.bias_deg,
+                            **s.attitude_errors.record()}}
+            if self.bias_est is not None:
+                rec["estimated_bias_deg"] = np.degrees(self.bias_est[0]).tolist()
+                rec["estimated_bias_sigma_deg"] = np.degrees(self.bias_est[1]).tolist()
+            out["attitude"] = rec
+        return out
 
     def _recovery_meta(self) -> dict:
         """``faults``, ``nav_events`` and (lost start) ``acquired_frame`` and
@@ -563,10 +647,10 @@ def run_trajectory_group(
             rad = render_radiance(pose, cam, sun, world=setup.world, seed=rs)
             accel = setup.accel_measured[k - 1] if k > 0 else np.zeros(3)
             dt = config.dt_s if k > 0 else 0.0
-            attitude = pose.R
+            attitude = setup.told_attitude(k)
             if plan is not None:
                 accel = plan.accel(k, accel) if k > 0 else accel
-                attitude = plan.attitude(k, pose.R)
+                attitude = plan.attitude(k, attitude)
                 if plan.missed[k]:
                     for p in pairs:
                         t0 = time.perf_counter()
