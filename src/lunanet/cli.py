@@ -79,6 +79,19 @@ MapOpt = typer.Option("head-povilaitis", "--map", help="Crater map: head-povilai
                       "elsewhere).")
 ConfigMapOpt = typer.Option(None, "--map", help="Crater map: head-povilaitis, lu1319381 or "
                             "auto (default: the config's [map], else head-povilaitis).")
+TrajectoryOpt = typer.Option(None, "--trajectory", help="orbit (near-circular, the default) "
+                             "or descent (100 x 20 km descent ellipse, the last frames before "
+                             "periapsis over the S15_N00_W015_E000 256 px/deg block; default "
+                             "240 frames); default: the config's [trajectory], else orbit.")
+AttNoiseOpt = typer.Option(None, "--attitude-noise-deg", help="Star tracker white noise, "
+                           "1-sigma per axis, deg (0.01 with --star-tracker); turns the star "
+                           "tracker on. Default: the config's [attitude], else exact attitude.")
+AttBiasOpt = typer.Option(None, "--attitude-bias-deg", help="Star tracker bias, 1-sigma per "
+                          "axis, one draw per trajectory, deg (0.02 with --star-tracker); "
+                          "turns the star tracker on.")
+StarTrackerOpt = typer.Option(None, "--star-tracker/--exact-attitude", help="Attitude from a "
+                              "star tracker (noise 0.01 deg, bias 0.02 deg unless given) or "
+                              "exact; default: the config's [attitude], else exact.")
 TruthNoiseOpt = typer.Option(0.75, "--truth-noise-px", help="truth detector: centre noise, px.")
 TruthFalseOpt = typer.Option(0.2, "--truth-false-fraction", help="truth detector: share of "
                              "injected false rims.")
@@ -774,6 +787,10 @@ def montecarlo_cmd(
                                      "config's world, else real."),
     dem_dir: Path | None = DemDirOpt,
     map_name: str | None = ConfigMapOpt,
+    trajectory: str | None = TrajectoryOpt,
+    attitude_noise_deg: float | None = AttNoiseOpt,
+    attitude_bias_deg: float | None = AttBiasOpt,
+    star_tracker: bool | None = StarTrackerOpt,
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
@@ -787,7 +804,9 @@ def montecarlo_cmd(
                          brightness=_csv(brightness, float, "--brightness"), seed=seed,
                          init=init, other_brightness_trajectories=other_brightness_trajectories,
                          world=None if world is None else _world_kind(world), dem_dir=dem_dir,
-                         map=map_name)
+                         map=map_name, trajectory=trajectory,
+                         attitude_noise_deg=attitude_noise_deg,
+                         attitude_bias_deg=attitude_bias_deg, star_tracker=star_tracker)
     _montecarlo_and_report(cfg, out, workers, scheduler, json_path, quiet)
 
 
@@ -975,7 +994,8 @@ def evaluate_identification_cmd(
 def navigate_cmd(
     detector: str = typer.Option("lunanet", "--detector", help="lunanet, trinary or truth."),
     seed: int = typer.Option(1, "--seed", min=0, help="Trajectory seed."),
-    frames: int = typer.Option(120, "--frames", help="Camera frames (dt apart)."),
+    frames: int | None = typer.Option(None, "--frames", help="Camera frames (dt apart; "
+                                      "default 120, a descent 240)."),
     init: str = typer.Option("truth", "--init", help="Filter start: truth, perturbed or lost "
                              "(no state: lost-in-space identification, then the EKF)."),
     brightness: float = typer.Option(1.0, "--brightness", help="Image brightness scale."),
@@ -986,6 +1006,10 @@ def navigate_cmd(
                                      "config's world, else real."),
     dem_dir: Path | None = DemDirOpt,
     map_name: str | None = ConfigMapOpt,
+    trajectory: str | None = TrajectoryOpt,
+    attitude_noise_deg: float | None = AttNoiseOpt,
+    attitude_bias_deg: float | None = AttBiasOpt,
+    star_tracker: bool | None = StarTrackerOpt,
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
@@ -998,12 +1022,16 @@ def navigate_cmd(
     preflight({"--json": json_path, "--plot": plot}, inputs=inputs,
               suffixes={"--plot": PLOT_SUFFIXES})
 
-    cfg = _load_scenario(config, {"frames": "--frames", "init": "--init",
-                                  "detectors": "--detector", "brightness": "--brightness"},
-                         frames=frames, init=init, detectors=(detector,),
-                         brightness=(brightness,),
-                         world=None if world is None else _world_kind(world), dem_dir=dem_dir,
-                         map=map_name)
+    options = {"frames": "--frames", "init": "--init", "detectors": "--detector",
+               "brightness": "--brightness"}
+    given = dict(init=init, detectors=(detector,), brightness=(brightness,),
+                 world=None if world is None else _world_kind(world), dem_dir=dem_dir,
+                 map=map_name, trajectory=trajectory, attitude_noise_deg=attitude_noise_deg,
+                 attitude_bias_deg=attitude_bias_deg, star_tracker=star_tracker)
+    cfg = _load_scenario(config, options, frames=frames, **given)
+    if frames is None and cfg.trajectory.kind != "descent":
+        # an orbit's --frames default (it has always overridden the config's frames)
+        cfg = _load_scenario(config, options, frames=120, **given)
     info = trial_world_info(cfg)
     result = run_trial(cfg, detector, brightness, seed, progress=not quiet)
     if plot is not None:
@@ -1019,12 +1047,40 @@ def navigate_cmd(
         summary["resets"] = sum(e["kind"] == "reset" for e in events)
     payload = {**summary, **info,
                "noise": cfg.filter.noise_figures(detector, cfg.world.kind, cfg.match).to_dict()}
+    if "trajectory" in result.meta:
+        summary.update(_descent_figures(result))
+        payload.update(_descent_figures(result))
+    for key in ("trajectory", "attitude"):  # a descent; a star tracker's assumed/true errors
+        if key in result.meta:
+            payload[key] = result.meta[key]
     if "nav_events" in result.meta:
         payload["nav_events"] = result.meta["nav_events"]
         payload["faults"] = result.meta.get("faults")
     write_json(json_path, payload, inputs=inputs)
     print_table([(k, "-" if v is None else v) for k, v in summary.items()] + _world_rows(info),
                 quiet)
+
+
+def _descent_figures(result: Any) -> dict[str, Any]:
+    """The figures of a descent at its last frame (the periapsis): altitude, position error,
+    the filter's 3-sigma (``3 sqrt(trace P_pos)``), the bound, and RMS / PCRB over the
+    descent's last quarter."""
+    import numpy as np
+
+    err = result.position_error_norm_m
+    sig3 = 3.0 * np.sqrt(np.sum(result.position_sigma_m ** 2, axis=1))
+    q = slice(3 * len(err) // 4, None)
+    ratio = float(np.sqrt(np.mean(err[q] ** 2)) / np.sqrt(np.mean(
+        result.bound_position_rms_m[q] ** 2)))
+    n = len(err)
+    return {"final_altitude_km": result.meta["trajectory"]["last_alt_km"],
+            "first_altitude_km": result.meta["trajectory"]["first_alt_km"],
+            "first_quarter_craters_per_frame": float(np.mean(
+                result.craters_matched[: max(n // 4, 1)])),
+            "last_quarter_craters_per_frame": float(np.mean(result.craters_matched[q])),
+            "final_position_3sigma_m": float(sig3[-1]),
+            "last_quarter_position_error_m_mean": float(np.mean(err[q])),
+            "last_quarter_rms_over_pcrb": ratio}
 
 
 @app.command("render")

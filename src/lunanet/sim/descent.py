@@ -81,6 +81,19 @@ def check_descent_coverage(world, camera: Camera, trajectory: Trajectory) -> Non
         la, lo, alt = moon.vector_to_latlon(p)
         where = (f"descent frame {k} (sub-camera point {np.degrees(la):.2f} deg, "
                  f"{np.degrees(lo):.2f} deg E, {alt / 1e3:.1f} km)")
+        if complete is not None:  # first: its message names the map's missing tile
+            ok = complete.covers(lat, lon)
+            if not np.all(ok):
+                from lunanet.catalog.maps import _tile_text
+
+                i = int(np.flatnonzero(~ok)[0])
+                raise ConfigError(
+                    f"{where} sees ground at {lat[i]:.2f} deg, {lon[i]:.2f} deg E where the "
+                    f"dense map ({complete.name or 'LU1319381'}) has no craters "
+                    f"({_tile_text(float(lat[i]), float(lon[i]))}: unknown ground); a descent "
+                    "is not flown without it: choose another periapsis or heading "
+                    "([trajectory] periapsis_lat_deg, periapsis_lon_deg, heading_deg) or fewer "
+                    f"frames, over its coverage ({complete.describe()})")
         if boxes is not None and not np.all(inside_coverage(lat, lon, boxes)):
             shown = ", ".join(f"lat {b[0]:g}..{b[1]:g} lon {b[2]:g}..{b[3]:g}" for b in boxes[:6])
             raise ConfigError(
@@ -88,10 +101,6 @@ def check_descent_coverage(world, camera: Camera, trajectory: Trajectory) -> Non
                 f"{', ...' if len(boxes) > 6 else ''} deg); choose another periapsis or "
                 "heading ([trajectory] periapsis_lat_deg, periapsis_lon_deg, heading_deg), "
                 "fewer frames, or a DEM / map that covers it")
-        if complete is not None:
-            ok = complete.covers(lat, lon)
-            if not np.all(ok):
-                complete.require(lat[~ok], lon[~ok], what=where)
 
 
 def plan_descent(config, seed: int, rng: np.random.Generator, world, camera: Camera
