@@ -177,3 +177,44 @@ def test_plan_descent_refuses_or_finds_a_covered_heading():
     check_descent_coverage(world, camera, tr)
     assert -14.0 <= dc.periapsis_lat_deg <= -1.0 and -14.0 <= dc.periapsis_lon_deg <= -1.0
     assert _alt_km(tr.position[-1]) == pytest.approx(20.0, abs=1e-3)
+
+
+# ----------------------------------------------------------------------------- command line
+def _no_shared(monkeypatch):
+    for v in ("LUNANET_DEM_DIR", "LUNANET_REAL_DIR", "LUNANET_DATA_DIR"):
+        monkeypatch.delenv(v, raising=False)
+
+
+def test_navigate_descent_json_records_trajectory_and_attitude(tmp_path, monkeypatch):
+    import json
+
+    from lunanet.cli import main
+
+    _no_shared(monkeypatch)  # the LU extract shipped in the package covers the block
+    js = tmp_path / "d.json"
+    base = ["navigate", "--world", "synthetic", "--map", "lu1319381", "--trajectory", "descent",
+            "--detector", "truth", "--frames", "8", "--seed", "2", "--json", str(js), "--quiet"]
+    assert main(base) == 0
+    known = json.loads(js.read_text())
+    assert known["frames"] == 8 and known["final_altitude_km"] == pytest.approx(20.0, abs=1e-3)
+    assert known["trajectory"]["kind"] == "descent" and "attitude" not in known
+    assert known["final_position_3sigma_m"] > 0
+    assert main(base + ["--attitude-noise-deg", "0.01", "--attitude-bias-deg", "0.02"]) == 0
+    att = json.loads(js.read_text())["attitude"]
+    assert att["assumed"] == {"noise_deg": 0.01, "bias_deg": 0.02, "estimated": True}
+    assert len(att["true"]["bias_deg"]) == 3 and len(att["estimated_bias_deg"]) == 3
+
+
+def test_navigate_descent_outside_the_map_is_a_one_line_refusal(tmp_path, monkeypatch, capsys):
+    from lunanet.cli import main
+
+    _no_shared(monkeypatch)
+    p = tmp_path / "d.toml"
+    # the periapsis in the tile missing from the LU copy (and outside the shipped extract)
+    p.write_text('[trajectory]\nkind = "descent"\nperiapsis_lat_deg = -10.0\n'
+                 'periapsis_lon_deg = 10.0\n')
+    code = main(["navigate", "--world", "synthetic", "--map", "lu1319381", "--config", str(p),
+                 "--detector", "truth", "--frames", "8", "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0 and "Traceback" not in err
+    assert "refused" in err and "no craters" in err
