@@ -247,6 +247,22 @@ def build_summary(config: ScenarioConfig, trials: Sequence[TrialResult]) -> dict
     """
     runs = summarize_runs(trials)
     elapsed = [float(t.elapsed_s) for t in trials]
+    out = _summary(config, trials, runs, elapsed)
+    # a descent and a star tracker's errors (issue 27); absent otherwise (summaries as before)
+    if config.trajectory.kind == "descent":
+        first = [t.meta["trajectory"]["first_alt_km"] for t in trials if "trajectory" in t.meta]
+        out["altitude_km"] = [config.trajectory.periapsis_alt_km,
+                              _f(max(first)) if first else None]
+        out["trajectory"] = config.trajectory.model_dump(mode="json")
+    if config.attitude.star_tracker:
+        out["attitude"] = {
+            "assumed": config.attitude.model_dump(mode="json"),
+            "true_by_seed": {str(t.seed): t.meta["attitude"]["true"] for t in trials
+                             if "attitude" in t.meta}}
+    return out
+
+
+def _summary(config, trials, runs, elapsed) -> dict[str, Any]:
     return {
         "format": SUMMARY_FORMAT,
         "config_digest": config.digest(),
