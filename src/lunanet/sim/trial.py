@@ -35,6 +35,16 @@ the faults is the trial's ``meta["faults"]``; the navigator's events (divergence
 acquisition) are ``meta["nav_events"]`` (both only in trials with faults, recovery or a lost
 start, so other trials are bit for bit as before).
 
+A descent (``[trajectory] kind = "descent"``) replaces the drawn circular orbit by the descent
+ellipse of :mod:`lunanet.sim.descent` (its periapsis over the configured block, its heading drawn
+among those whose every frame the terrain and the dense map cover, else a one-line refusal) and
+draws its sun over the periapsis. A star tracker (``[attitude] star_tracker = true``) makes the
+attitude the navigator is told ``Rot(-(b + n_k)) R_k`` (stream 9: a bias per trajectory, white
+noise per frame); the filter models it (:mod:`lunanet.nav.ekf`, bias states and shared noise)
+unless ``[attitude] estimate = false``, and the bound always does. The trial's ``meta`` then
+holds ``trajectory`` and ``attitude`` (assumed and true errors, the filter's final bias
+estimate); orbit trials with the exact attitude are bit for bit as before.
+
 A lost start (``init = "lost"``) gives the navigator no state: it identifies each frame with
 :func:`lunanet.identify.identify_craters` (catalog: the navigation catalog without the
 shifted entries, so the identifier's cached index stays valid) at a coarse altitude, the true
@@ -257,7 +267,6 @@ class TrajectorySetup:
         self.config = config
         self.seed = int(seed)
         c = config
-        duration = (c.frames - 1) * c.dt_s
         self.camera = Camera(c.camera.width, c.camera.height, c.camera.fov_deg)
         self.world = scenario_world(c)
         self.descent = None
