@@ -63,9 +63,14 @@ nadir camera's tilt and its horizontal position are almost the same measurement 
 a per-frame pose fit (PnP) from a handful of craters over nearly flat ground separates them
 badly, and one frame with 3-10 craters often cannot fit six pose parameters at all. A constant
 bias, though, becomes separable over a trajectory: its ground shift ``h d`` scales with the
-altitude, which a descent changes by a factor of 5, while the position must follow the
-dynamics that the accelerometer ties down; and in the camera frame it stays constant while the
-nadir frame turns with the orbit. The filter sees all this only if the bias is a state:
+altitude, which a descent changes (26 -> 20 km over the default last 10 minutes, 100 -> 20 km
+over the whole half orbit), while the position must follow the dynamics that the accelerometer
+ties down; in the camera frame it stays constant while the nadir frame turns with the orbit;
+and the wide field of view sees each crater at a different range and angle. The separation is
+partial (measured on the real-terrain descent: the bias sigma falls from 0.020 deg to 0.017,
+0.008 and 0.005 deg about the camera x, y and z axes over 240 frames), but it is what the
+craters allow, and the states carry the bias's uncertainty into the position's. The filter
+sees all this only if the bias is a state:
 
 * the bias ``b`` is three states right after the camera block, ``x = [V, X, b, X_F...]``, a
   random constant (identity transition, no process noise; Bar-Shalom et al. 2001, sec. 6.2),
