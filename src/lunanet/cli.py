@@ -1048,8 +1048,9 @@ def navigate_cmd(
     payload = {**summary, **info,
                "noise": cfg.filter.noise_figures(detector, cfg.world.kind, cfg.match).to_dict()}
     if "trajectory" in result.meta:
-        summary.update(_descent_figures(result))
-        payload.update(_descent_figures(result))
+        figures = _descent_figures(result)
+        summary.update(figures)
+        payload.update(figures)
     for key in ("trajectory", "attitude"):  # a descent; a star tracker's assumed/true errors
         if key in result.meta:
             payload[key] = result.meta[key]
@@ -1062,18 +1063,20 @@ def navigate_cmd(
 
 
 def _descent_figures(result: Any) -> dict[str, Any]:
-    """The figures of a descent at its last frame (the periapsis): altitude, position error,
-    the filter's 3-sigma (``3 sqrt(trace P_pos)``), the bound, and RMS / PCRB over the
-    descent's last quarter."""
+    """The figures of a descent at its last frame (the periapsis): altitude, the filter's
+    3-sigma (``3 sqrt(trace P_pos)``), craters per frame over the first and last quarters, and
+    the mean position error and RMS / PCRB over the last quarter; NaN figures (no estimate)
+    are None."""
     import numpy as np
 
     err = result.position_error_norm_m
     sig3 = 3.0 * np.sqrt(np.sum(result.position_sigma_m ** 2, axis=1))
     q = slice(3 * len(err) // 4, None)
-    ratio = float(np.sqrt(np.mean(err[q] ** 2)) / np.sqrt(np.mean(
-        result.bound_position_rms_m[q] ** 2)))
+    with np.errstate(invalid="ignore"):
+        ratio = float(np.sqrt(np.mean(err[q] ** 2)) / np.sqrt(np.mean(
+            result.bound_position_rms_m[q] ** 2)))
     n = len(err)
-    return {"final_altitude_km": result.meta["trajectory"]["last_alt_km"],
+    out = {"final_altitude_km": result.meta["trajectory"]["last_alt_km"],
             "first_altitude_km": result.meta["trajectory"]["first_alt_km"],
             "first_quarter_craters_per_frame": float(np.mean(
                 result.craters_matched[: max(n // 4, 1)])),
@@ -1081,6 +1084,8 @@ def _descent_figures(result: Any) -> dict[str, Any]:
             "final_position_3sigma_m": float(sig3[-1]),
             "last_quarter_position_error_m_mean": float(np.mean(err[q])),
             "last_quarter_rms_over_pcrb": ratio}
+    # NaN (a lost start that never acquired has no estimate): null in the JSON
+    return {k: (None if isinstance(v, float) and v != v else v) for k, v in out.items()}
 
 
 @app.command("render")

@@ -218,3 +218,20 @@ def test_navigate_descent_outside_the_map_is_a_one_line_refusal(tmp_path, monkey
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.count("\n") == 0 and "Traceback" not in err
     assert "refused" in err and "no craters" in err
+
+
+def test_descent_figures_of_a_trial_without_an_estimate_are_null():
+    import json
+
+    from lunanet.cli import _descent_figures
+
+    n = 8
+    nan = np.full((n, 3), np.nan)
+    result = SimpleNamespace(
+        position_error_norm_m=np.full(n, np.nan), position_sigma_m=nan,
+        bound_position_rms_m=np.full(n, 50.0), craters_matched=np.zeros(n, dtype=int),
+        meta={"trajectory": {"last_alt_km": 20.0, "first_alt_km": 20.4}})
+    out = _descent_figures(result)
+    assert out["final_position_3sigma_m"] is None and out["last_quarter_rms_over_pcrb"] is None
+    assert out["final_altitude_km"] == 20.0
+    json.dumps(out, allow_nan=False)  # the --json writer refuses NaN
