@@ -92,6 +92,19 @@ MEDIAN_RADIAL_2D = math.sqrt(2.0 * math.log(2.0))  # median of a 2-D unit Gaussi
 # ------------------------------------------------------------------------------ frames
 
 
+def _alt_range(text: str | None) -> tuple[float, float]:
+    """``--alt-km LO,HI`` (km) as floats; ``None``: the default 80-120 km."""
+    if text is None:
+        return 80.0, 120.0
+    try:
+        lo, hi = (float(v) for v in str(text).split(","))
+    except ValueError:
+        raise SystemExit(f"--alt-km takes LO,HI in km; got {text!r}") from None
+    if not (5.0 <= lo <= hi <= 5000.0):
+        raise SystemExit(f"--alt-km must satisfy 5 <= LO <= HI <= 5000; got {text!r}")
+    return lo, hi
+
+
 def _track_frames(specs, per_track: int, spacing: int):
     """Poses, suns and render seeds of the tracks that start at ``specs``."""
     out = []
@@ -486,13 +499,16 @@ def run(args: argparse.Namespace) -> dict:
     else:
         world = make_world("synthetic", seed=args.world_seed)
         nav_cat = world.catalog
-    limits = frame_limits(world, cam, 120.0 + 2.0, "train")
+    alt_lo, alt_hi = _alt_range(getattr(args, "alt_km", None))
+    limits = frame_limits(world, cam, alt_hi + 2.0, "train")
     track_km = (args.per_track - 1) * args.spacing * DT_S * GROUND_SPEED_KM_S
-    limits["margin_deg"] = (footprint_margin_deg(cam, 122.0)
+    limits["margin_deg"] = (footprint_margin_deg(cam, alt_hi + 2.0)
                             + math.degrees(track_km * 1e3 / moon.RADIUS_M))
     # Training frames never touch the WAC test strip (75-105 E) nor the held-out band
     # (150-180 E), in either world (frame_limits sets it for the real world only).
     limits["exclude_lon_deg"] = TRAIN_EXCLUDED_LON_DEG
+    if (alt_lo, alt_hi) != (80.0, 120.0):  # the default: the draws as before
+        limits["alt_km_range"] = (alt_lo, alt_hi)
     specs = sample_frame_specs(args.tracks, args.seed, region="train", **limits)
     frames = _track_frames(specs, args.per_track, args.spacing)
     dets = _detectors(args.detectors, args.weights, args.trinary_params)
@@ -559,7 +575,8 @@ def run(args: argparse.Namespace) -> dict:
         "command": "python -m benchmarks.bench_noise_model " + " ".join(args.argv),
         "seed": args.seed, "world_seed": args.world_seed, "tracks": args.tracks,
         "per_track": args.per_track, "spacing_frames": args.spacing, "frames": len(frames),
-        "brightness": 1.0, "region": "train", "alt_km": [80.0, 120.0],
+        "brightness": 1.0, "region": "train",
+        "alt_km": list(_alt_range(getattr(args, "alt_km", None))),
         "frame_centres": [{"lat_deg": s.lat_deg, "lon_deg": s.lon_deg, "alt_km": s.alt_km,
                            "sun_elevation_deg": s.sun_elevation_deg} for s in specs],
         "world": args.world,
@@ -800,6 +817,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--weights", default=None, help="LunaNet weights (default: shipped)")
     ap.add_argument("--trinary-params", default=None, help="trinary parameter set name")
     ap.add_argument("--dem-dir", default=None)
+    ap.add_argument("--alt-km", default=None, help="frame altitude range LO,HI km (default "
+                    "80,120; e.g. 20,26 for the descent of issue 27)")
     ap.add_argument("--world", choices=("real", "synthetic"), default="real")
     ap.add_argument("--map", choices=MAP_NAMES, default=DEFAULT_MAP, help="crater map of the "
                     "real world (truth and navigation catalog); a run on lu1319381 adds its "
