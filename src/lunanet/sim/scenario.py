@@ -28,6 +28,13 @@ divergence detection, re-acquisition and lost-in-space start (``init = "lost"``)
 off; recovery on only for a lost start or with faults), so older configs keep their digests
 and their results bit for bit.
 
+``[trajectory]`` (:class:`TrajectoryConfig`) picks the orbit (the default) or the descent
+(issue 27: the 100 x 20 km descent ellipse's last :data:`DESCENT_FRAMES` frames before
+periapsis, when ``frames`` is not set), and ``[attitude]`` (:class:`AttitudeConfig`) the
+attitude the filter is told: exact (the default) or a star tracker's, with a bias per
+trajectory and white noise per frame. Both are left out of the digest and of the saved TOML at
+their defaults, so every orbit config keeps its digest and its results bit for bit.
+
 ``[match]`` (:class:`MatchSection`) holds the crater matcher's non-noise settings (gates,
 RANSAC, prediction margins; :class:`lunanet.match.MatchConfig`); its noise figures come from
 ``[filter]``. A ``[match]`` left at its defaults is left out of :meth:`ScenarioConfig.digest`
