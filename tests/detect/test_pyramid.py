@@ -177,13 +177,16 @@ def test_fingerprint_knows_the_pyramid_and_keeps_single_scale_unchanged() -> Non
     assert LunaNetDetector(scales=(0.5, 1.0), flips=1).fingerprint() == two.fingerprint()
     assert two.fingerprint() != LunaNetDetector(scales=(1.0, 0.5), flips=1,
                                                 scale_max_radius_px=20).fingerprint()
-    # single scale, one pass: the payload the fingerprint had before the pyramid and flip
-    # averaging (caches of such runs stay valid)
-    legacy = {"detector": "lunanet", "weights_sha256": one._weights_sha256,
-              "postprocess": one.postprocess.to_dict(), "tile_px": one.tile_px,
-              "overlap_px": one.overlap_px, "dtype": one.dtype}
-    text = json.dumps(legacy, sort_keys=True, default=str).encode()
+    # single scale, one pass: the payload of before the pyramid and flip averaging, less the
+    # arithmetic; the older fingerprint (which named it) is one of the accepted aliases, so
+    # run folders of such runs still resume
+    model = {"detector": "lunanet", "weights_sha256": one._weights_sha256,
+             "postprocess": one.postprocess.to_dict(), "tile_px": one.tile_px,
+             "overlap_px": one.overlap_px}
+    text = json.dumps(model, sort_keys=True, default=str).encode()
     assert one.fingerprint() == hashlib.sha256(text).hexdigest()
+    legacy = json.dumps({**model, "dtype": one.dtype}, sort_keys=True, default=str).encode()
+    assert hashlib.sha256(legacy).hexdigest() in one.legacy_fingerprints()
     assert "scales=(1.0, 0.5)" in repr(two)
 
 

@@ -19,7 +19,8 @@ from lunanet.errors import ConfigError  # noqa: E402
 
 def test_synthetic_key_is_the_key_from_before_the_world_switch():
     cfg = tr.DatasetConfig(n_frames=10, seed=4)
-    old = {k: v for k, v in asdict(cfg).items() if k not in ("world", "dem_dir")}
+    old = {k: v for k, v in asdict(cfg).items()
+           if k not in ("world", "dem_dir", "map_name", "centre_boxes", "avoid_lon_deg")}
     legacy = hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()[:12]
     assert cfg.key() == legacy
     assert tr.DatasetConfig(n_frames=10, seed=4, world="real").key() != legacy
