@@ -818,7 +818,7 @@ class WacWorld(RealWorld):
         As for :class:`RealWorld`.
     mosaic : lunanet.render.mosaic.MosaicSet, optional
         The WAC mosaic. ``None``: loaded on first use with
-        ``lunanet.render.wac.load_wac_mosaic(wac_dir)``.
+        ``lunanet.render.mosaic.load_wac_mosaic(wac_dir)``.
     wac_dir : str or os.PathLike, optional
         Folder of the WAC GeoTIFFs when ``mosaic`` is not given (``None``: the usual search,
         ``$LUNANET_WAC_DIR`` first, then the user cache).
@@ -853,7 +853,7 @@ class WacWorld(RealWorld):
     def mosaic(self):
         """The WAC mosaic (:class:`lunanet.render.mosaic.MosaicSet`; loaded on first use)."""
         if self._mosaic is None:
-            from lunanet.render.wac import load_wac_mosaic  # render stage: see the class Notes
+            from lunanet.render.mosaic import load_wac_mosaic  # raster access: see the class Notes
 
             self._mosaic = load_wac_mosaic(self.wac_dir)
         return self._mosaic
@@ -916,7 +916,7 @@ def make_world(kind: str, *, seed: int = 0, dem_dir=None, dem=None,
             return default_world(int(seed))
         return World(catalog, seed=int(seed))
     if name == "wac":
-        from lunanet.render.wac import load_wac_mosaic  # render stage: see WacWorld's Notes
+        from lunanet.render.mosaic import load_wac_mosaic  # raster access: see WacWorld's Notes
 
         mosaic = load_wac_mosaic(wac_dir)  # first: a missing mosaic is named before the DEM
     if dem is not None:

@@ -12,7 +12,9 @@ resamples bilinearly.
 :func:`read_georef`, :class:`RasterReader` and :func:`write_dem_geotiff` are the raster side of
 :mod:`lunanet.render.dem` (georeference checks, windowed reads, the shipped DEM region).
 
-This is the only module of the package that imports ``rasterio``.
+This is the only module of the package that imports ``rasterio``. It also knows where the WAC
+mosaic lives (:func:`find_wac_dir`, :func:`load_wac_mosaic`), so that the world, which holds
+the mosaic, needs only raster access and not the renderer.
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ import os
 import threading
 import warnings
 from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -34,6 +38,7 @@ from lunanet.camera import Camera, Pose
 from lunanet.errors import DataNotFoundError, ImageError
 
 __all__ = [
+    "ENV_WAC_DIR",
     "MOON_CRS_WKT",
     "MosaicFrame",
     "MosaicSet",
@@ -47,6 +52,9 @@ __all__ = [
     "read_georef",
     "read_projection",
     "sample_latlon",
+    "find_wac_dir",
+    "load_wac_mosaic",
+    "wac_cache_dir",
     "write_dem_geotiff",
 ]
 
@@ -131,14 +139,7 @@ def read_projection(ds) -> _Projection:
     )
 
 
-def _ground_latlon(camera: Camera, pose: Pose, dem=None
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    if dem is not None:
-        # Rays onto the terrain |p| = R + h: the real-terrain renderer's own intersection.
-        from lunanet.render.real import terrain_hits  # lazy: real.py is the DEM renderer
-
-        th = terrain_hits(pose, camera, dem)
-        return th.lat_deg, th.lon_deg, th.valid
+def _ground_latlon(camera: Camera, pose: Pose) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ys, xs = np.mgrid[0:camera.height, 0:camera.width].astype(float)
     rays = camera.pixel_rays(np.stack([xs, ys], axis=-1)) @ pose.R
     pts, hit = moon.ray_sphere(pose.position, rays, moon.RADIUS_M)
@@ -169,7 +170,7 @@ def mosaic_frame(
     *,
     band: int = 1,
     fill: float = 0.0,
-    dem=None,
+    ground: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     prefilter_px: float = 0.0,
 ) -> MosaicFrame:
     """Resample a simple-cylindrical GeoTIFF (mosaic or DEM) into the frame of a camera.
@@ -181,16 +182,16 @@ def mosaic_frame(
         :class:`MosaicSet` of files on one grid.
     pose, camera : Pose, Camera
         The view. Each pixel takes the raster value at its ray's hit on the reference sphere,
-        or, with ``dem``, on the terrain.
+        or at ``ground``.
     band : int
         Raster band (1-based).
     fill : float
         Value of pixels that are not valid.
-    dem : lunanet.render.dem.Dem, optional
-        Intersect the pixel rays with the surface ``|p| = R + h(lat, lon)`` of this elevation
-        model (:func:`lunanet.render.real.terrain_hits`, with height parallax) instead of the
-        1737.4 km sphere; pixels whose ray misses are not valid. The DEM must cover the frame
-        (:class:`~lunanet.errors.GeometryError` otherwise).
+    ground : (lat_deg, lon_deg, valid) arrays of shape (H, W), optional
+        Where each pixel's ray meets the surface, when that is not the 1737.4 km sphere: e.g.
+        the terrain, :func:`lunanet.render.real.terrain_hits` (height parallax); pixels not
+        ``valid`` are not valid. The caller casts the rays, so this raster module does not
+        depend on the renderer.
     prefilter_px : float
         Gaussian anti-aliasing sigma, raster pixels (see :func:`sample_latlon`).
 
@@ -205,7 +206,7 @@ def mosaic_frame(
     ImageError
         Not georeferenced, not simple cylindrical, rotated, or no such band.
     """
-    lat, lon, hit = _ground_latlon(camera, pose, dem)
+    lat, lon, hit = _ground_latlon(camera, pose) if ground is None else ground
     values, valid, window = sample_latlon(path, lat, lon, hit, band=band, fill=fill,
                                           prefilter_px=prefilter_px)
     return MosaicFrame(values, valid, lat, lon, window)
@@ -906,3 +907,80 @@ class MosaicSet:
         """Close the files (the next read reopens them)."""
         for r in self._readers:
             r.close()
+
+
+# ------------------------------------------------------------------ the WAC mosaic's place
+ENV_WAC_DIR = "LUNANET_WAC_DIR"
+"""Environment variable: a folder of WAC mosaic GeoTIFFs (e.g. ``shared/data/real/
+wac_mosaic_1900m/``) or one such file."""
+
+_SUFFIXES = (".tif", ".tiff")
+
+
+def wac_cache_dir() -> Path:
+    """Per-user cache folder of the WAC mosaic: ``$LUNANET_CACHE_DIR/wac`` when that variable
+    is set, else ``<platformdirs user cache dir>/lunanet/wac``."""
+    from lunanet.catalog.data import ENV_CACHE_DIR
+
+    env = os.environ.get(ENV_CACHE_DIR)
+    if env:
+        return Path(env).expanduser() / "wac"
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("lunanet")) / "wac"
+
+
+def _tifs(p: Path) -> list[Path]:
+    if p.is_file():
+        return [p]
+    return sorted(q for q in p.iterdir() if q.is_file() and q.suffix.lower() in _SUFFIXES)
+
+
+def find_wac_dir(wac_dir: str | os.PathLike | None = None) -> tuple[Path, str]:
+    """The WAC mosaic: ``wac_dir``, else ``$LUNANET_WAC_DIR``, else the user cache.
+
+    Returns
+    -------
+    (Path, str)
+        The folder (or single GeoTIFF) and how it was found (``"explicit path"``,
+        ``"LUNANET_WAC_DIR"``, ``"user cache"``).
+
+    Raises
+    ------
+    DataNotFoundError
+        None of them holds a GeoTIFF; an explicit path or variable that names no GeoTIFF is an
+        error at once (the later places are not consulted behind a mistyped option). The
+        one-line message names every option.
+    """
+    looked: list[str] = []
+    for how, cand in (("explicit path", wac_dir), (ENV_WAC_DIR, os.environ.get(ENV_WAC_DIR)),
+                      ("user cache", wac_cache_dir())):
+        if cand is None or cand == "":
+            looked.append(f"{'--wac-dir' if how == 'explicit path' else how}: not given")
+            continue
+        p = Path(cand).expanduser()
+        if p.exists() and _tifs(p):
+            return p, how
+        what = "does not exist" if not p.exists() else "holds no .tif GeoTIFF"
+        looked.append(f"{'--wac-dir' if how == 'explicit path' else how}: {p} {what}")
+        if how != "user cache":
+            break
+    raise DataNotFoundError(
+        "WAC mosaic not found (" + "; ".join(looked) + "). The wac world needs the LROC WAC "
+        "mosaic GeoTIFFs: pass --wac-dir FOLDER (scenario [world] wac_dir), or set "
+        f"{ENV_WAC_DIR}=FOLDER (the project's copy: shared/data/real/wac_mosaic_1900m/), or put "
+        f"them in the user cache {wac_cache_dir()}"
+    )
+
+
+@lru_cache(maxsize=4)
+def _load(path: str, source: str) -> MosaicSet:
+    p = Path(path)
+    return MosaicSet(_tifs(p), source=source, directory=p if p.is_dir() else p.parent)
+
+
+def load_wac_mosaic(wac_dir: str | os.PathLike | None = None) -> MosaicSet:
+    """The WAC mosaic found by :func:`find_wac_dir`, its files read as one raster (cached per
+    folder)."""
+    p, how = find_wac_dir(wac_dir)
+    return _load(str(p.resolve()), how)

@@ -4,7 +4,7 @@ The world of kind ``"wac"`` (:class:`lunanet.world.WacWorld`) flies the closed l
 imagery instead of rendered terrain. Each camera pixel's ray is intersected with the GLD100
 surface ``|p| = R + h(lat, lon)`` (:func:`lunanet.render.real.terrain_hits`, the real-terrain
 renderer's own intersection, with height parallax) and takes the WAC mosaic's value at that
-ground point, bilinearly (:func:`lunanet.render.mosaic.mosaic_frame` with ``dem=``; the files of
+ground point, bilinearly (:func:`lunanet.render.mosaic.mosaic_frame` with ``ground=``; the files of
 the mosaic folder are read as one raster, :class:`lunanet.render.mosaic.MosaicSet`, so there is
 no seam between regions). When the frame's pixels are coarser than the mosaic's the mosaic is
 low-passed first (Gaussian of sigma ``0.5 sqrt(f^2 - 1)`` mosaic px for a size ratio ``f``, as
@@ -39,19 +39,23 @@ file), then ``$LUNANET_WAC_DIR``, then the user cache ``<cache>/wac``.
 
 from __future__ import annotations
 
-import os
-from functools import lru_cache
-from pathlib import Path
-
 import numpy as np
 
 from lunanet import moon
 from lunanet.camera import Camera, Pose
-from lunanet.errors import ConfigError, DataNotFoundError, GeometryError
+from lunanet.errors import ConfigError, GeometryError
 from lunanet.render import surface as _sf
-from lunanet.render.mosaic import MosaicSet, mosaic_frame, raster_pixel_m
+from lunanet.render.mosaic import (  # the mosaic's place: re-exported for this module's users
+    ENV_WAC_DIR,
+    MosaicSet,
+    find_wac_dir,
+    load_wac_mosaic,
+    mosaic_frame,
+    raster_pixel_m,
+    wac_cache_dir,
+)
 from lunanet.render.photometry import Sun, sun_vector
-from lunanet.render.real import _lifted, _rim_heights, _sun_image_direction
+from lunanet.render.real import _lifted, _rim_heights, _sun_image_direction, terrain_hits
 
 __all__ = [
     "ENV_WAC_DIR",
@@ -62,86 +66,10 @@ __all__ = [
     "wac_cache_dir",
 ]
 
-ENV_WAC_DIR = "LUNANET_WAC_DIR"
-"""Environment variable: a folder of WAC mosaic GeoTIFFs (e.g. ``shared/data/real/
-wac_mosaic_1900m/``) or one such file."""
-
 WAC_SUN_AZIMUTH_DEG = 270.0
 """Sun azimuth of the WAC morphologic mosaic (deg clockwise from north): from the west (README:
 "sun from the west with an equator-ward component", from the shading-slope regression against
 GLD100; the equator-ward part, a few degrees, is left out)."""
-
-_SUFFIXES = (".tif", ".tiff")
-
-
-def wac_cache_dir() -> Path:
-    """Per-user cache folder of the WAC mosaic: ``$LUNANET_CACHE_DIR/wac`` when that variable
-    is set, else ``<platformdirs user cache dir>/lunanet/wac``."""
-    from lunanet.catalog.data import ENV_CACHE_DIR
-
-    env = os.environ.get(ENV_CACHE_DIR)
-    if env:
-        return Path(env).expanduser() / "wac"
-    import platformdirs
-
-    return Path(platformdirs.user_cache_dir("lunanet")) / "wac"
-
-
-def _tifs(p: Path) -> list[Path]:
-    if p.is_file():
-        return [p]
-    return sorted(q for q in p.iterdir() if q.is_file() and q.suffix.lower() in _SUFFIXES)
-
-
-def find_wac_dir(wac_dir: str | os.PathLike | None = None) -> tuple[Path, str]:
-    """The WAC mosaic: ``wac_dir``, else ``$LUNANET_WAC_DIR``, else the user cache.
-
-    Returns
-    -------
-    (Path, str)
-        The folder (or single GeoTIFF) and how it was found (``"explicit path"``,
-        ``"LUNANET_WAC_DIR"``, ``"user cache"``).
-
-    Raises
-    ------
-    DataNotFoundError
-        None of them holds a GeoTIFF; an explicit path or variable that names no GeoTIFF is an
-        error at once (the later places are not consulted behind a mistyped option). The
-        one-line message names every option.
-    """
-    looked: list[str] = []
-    for how, cand in (("explicit path", wac_dir), (ENV_WAC_DIR, os.environ.get(ENV_WAC_DIR)),
-                      ("user cache", wac_cache_dir())):
-        if cand is None or cand == "":
-            looked.append(f"{'--wac-dir' if how == 'explicit path' else how}: not given")
-            continue
-        p = Path(cand).expanduser()
-        if p.exists() and _tifs(p):
-            return p, how
-        what = "does not exist" if not p.exists() else "holds no .tif GeoTIFF"
-        looked.append(f"{'--wac-dir' if how == 'explicit path' else how}: {p} {what}")
-        if how != "user cache":
-            break
-    raise DataNotFoundError(
-        "WAC mosaic not found (" + "; ".join(looked) + "). The wac world needs the LROC WAC "
-        "mosaic GeoTIFFs: pass --wac-dir FOLDER (scenario [world] wac_dir), or set "
-        f"{ENV_WAC_DIR}=FOLDER (the project's copy: shared/data/real/wac_mosaic_1900m/), or put "
-        f"them in the user cache {wac_cache_dir()}"
-    )
-
-
-@lru_cache(maxsize=4)
-def _load(path: str, source: str) -> MosaicSet:
-    p = Path(path)
-    return MosaicSet(_tifs(p), source=source, directory=p if p.is_dir() else p.parent)
-
-
-def load_wac_mosaic(wac_dir: str | os.PathLike | None = None) -> MosaicSet:
-    """The WAC mosaic found by :func:`find_wac_dir`, its files read as one raster (cached per
-    folder)."""
-    p, how = find_wac_dir(wac_dir)
-    return _load(str(p.resolve()), how)
-
 
 def _prefilter_px(gsd_m: float, mosaic: MosaicSet) -> float:
     f = gsd_m / raster_pixel_m(mosaic)
@@ -211,7 +139,9 @@ def render_wac_radiance(
     g_pt = g[0]
     g_unit = g_pt / np.linalg.norm(g_pt)
     gsd = float(np.linalg.norm(g_pt - origin)) / camera.focal_px
-    mf = mosaic_frame(mosaic, pose, camera, dem=dem, prefilter_px=_prefilter_px(gsd, mosaic))
+    th = terrain_hits(pose, camera, dem)  # rays onto the terrain, with height parallax
+    mf = mosaic_frame(mosaic, pose, camera, ground=(th.lat_deg, th.lon_deg, th.valid),
+                      prefilter_px=_prefilter_px(gsd, mosaic))
     if not np.all(mf.valid):
         bad = ~mf.valid
         seen = bad & np.isfinite(mf.lat_deg)
