@@ -1,6 +1,7 @@
 """Benchmark: the catalog-plus-detection error of real detectors in the real world, measured.
 
-Run: ``nice -n 10 python -m benchmarks.bench_noise_model [--tracks 80] [--per-track 5]
+Run: ``nice -n 10 python -m benchmarks.bench_noise_model [--world real|synthetic|wac]
+[--wac-region train|val] [--tracks 80] [--per-track 5]
 [--spacing 10] [--seed 0] [--detectors lunanet,trinary] [--weights PATH] [--dem-dir PATH]
 [--observations] [--from-json PATH] [--out benchmarks/results/noise_model_real.json]``
 (``--from-json`` redoes the analysis of a result written with ``--observations``). Needs the
@@ -18,6 +19,16 @@ Frames
     apart along its orbit (two-body + J2 from a circular state), with the sun fixed in the
     Moon-fixed frame, so that a crater is seen several times in one pass, as the navigator
     sees it.
+
+    Wac world (``--world wac``: real LROC WAC pixels on the GLD100 terrain,
+    :class:`lunanet.world.WacWorld`, needs ``$LUNANET_WAC_DIR``): the same tracks at the wac
+    world's 350 km (:data:`lunanet.world.WAC_ALT_KM`), their starts in the WAC training region
+    (``--wac-region train``, 50 W-80 E; ``val``: the validation region, 80-50 W, for a
+    cross-check) and every footprint, grown by the track's length, off 75-105 E and 150-180 E
+    (:func:`lunanet.protocol.frame_limits`), so that the test strip is never looked at; the
+    sun's azimuth is the mosaic's (:data:`lunanet.render.wac.WAC_SUN_AZIMUTH_DEG`; the
+    elevation drawn only labels the frame). The static part then also holds the mosaic's
+    misregistration against the catalogs (up to ~1 km, ``shared/data/real/README.md``).
 Association
     Each detection is paired one to one (:func:`scipy.optimize.linear_sum_assignment` on the
     centre distance over the true radius) with a true rim of the frame (catalog or sub-DEM
@@ -478,7 +489,17 @@ def _detectors(names: list[str], weights: str | None, trinary_params: str | None
 def run(args: argparse.Namespace) -> dict:
     cam = Camera()
     f = cam.focal_px
-    if args.world == "real":
+    alt_km = (80.0, 120.0)
+    if args.world == "wac":
+        from lunanet.world import WAC_ALT_KM
+
+        dem_dir = args.dem_dir or os.environ.get("LUNANET_DEM_DIR") or str(_DEFAULT_DEM)
+        world = make_world("wac", seed=args.world_seed, dem_dir=dem_dir,
+                           map_name=getattr(args, "map", DEFAULT_MAP),
+                           track_region=args.wac_region)
+        nav_cat = catalog_on_dem(world.catalog, world.dem)
+        alt_km = (WAC_ALT_KM, WAC_ALT_KM)
+    elif args.world == "real":
         dem_dir = args.dem_dir or os.environ.get("LUNANET_DEM_DIR") or str(_DEFAULT_DEM)
         world = make_world("real", seed=args.world_seed, dem_dir=dem_dir,
                            map_name=getattr(args, "map", DEFAULT_MAP))
@@ -486,14 +507,21 @@ def run(args: argparse.Namespace) -> dict:
     else:
         world = make_world("synthetic", seed=args.world_seed)
         nav_cat = world.catalog
-    limits = frame_limits(world, cam, 120.0 + 2.0, "train")
+    limits = frame_limits(world, cam, alt_km[1] + 2.0, "train")
     track_km = (args.per_track - 1) * args.spacing * DT_S * GROUND_SPEED_KM_S
-    limits["margin_deg"] = (footprint_margin_deg(cam, 122.0)
+    limits["margin_deg"] = (footprint_margin_deg(cam, alt_km[1] + 2.0)
                             + math.degrees(track_km * 1e3 / moon.RADIUS_M))
     # Training frames never touch the WAC test strip (75-105 E) nor the held-out band
-    # (150-180 E), in either world (frame_limits sets it for the real world only).
+    # (150-180 E), in any world (frame_limits sets it for the real and wac worlds only).
     limits["exclude_lon_deg"] = TRAIN_EXCLUDED_LON_DEG
-    specs = sample_frame_specs(args.tracks, args.seed, region="train", **limits)
+    specs = sample_frame_specs(args.tracks, args.seed, region="train", alt_km_range=alt_km,
+                               **limits)
+    if args.world == "wac":  # the mosaic's fixed lighting (the frame's sun azimuth)
+        from dataclasses import replace
+
+        from lunanet.render.wac import WAC_SUN_AZIMUTH_DEG
+
+        specs = [replace(sp, sun_azimuth_deg=WAC_SUN_AZIMUTH_DEG) for sp in specs]
     frames = _track_frames(specs, args.per_track, args.spacing)
     dets = _detectors(args.detectors, args.weights, args.trinary_params)
     obs: dict[str, list[dict]] = {d: [] for d in dets}
@@ -559,7 +587,9 @@ def run(args: argparse.Namespace) -> dict:
         "command": "python -m benchmarks.bench_noise_model " + " ".join(args.argv),
         "seed": args.seed, "world_seed": args.world_seed, "tracks": args.tracks,
         "per_track": args.per_track, "spacing_frames": args.spacing, "frames": len(frames),
-        "brightness": 1.0, "region": "train", "alt_km": [80.0, 120.0],
+        "brightness": 1.0,
+        "region": f"wac-{args.wac_region}" if args.world == "wac" else "train",
+        "alt_km": list(alt_km),
         "frame_centres": [{"lat_deg": s.lat_deg, "lon_deg": s.lon_deg, "alt_km": s.alt_km,
                            "sun_elevation_deg": s.sun_elevation_deg} for s in specs],
         "world": args.world,
@@ -800,7 +830,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--weights", default=None, help="LunaNet weights (default: shipped)")
     ap.add_argument("--trinary-params", default=None, help="trinary parameter set name")
     ap.add_argument("--dem-dir", default=None)
-    ap.add_argument("--world", choices=("real", "synthetic"), default="real")
+    ap.add_argument("--world", choices=("real", "synthetic", "wac"), default="real")
+    ap.add_argument("--wac-region", choices=("train", "val"), default="train", help="wac "
+                    "world: the WAC region the tracks start in (never the test strip)")
     ap.add_argument("--map", choices=MAP_NAMES, default=DEFAULT_MAP, help="crater map of the "
                     "real world (truth and navigation catalog); a run on lu1319381 adds its "
                     "landmark figures to the package entry measured on head-povilaitis")

@@ -76,6 +76,10 @@ WacWorldOpt = typer.Option("real", "--world", help="real (GLD100 terrain: the DE
                            "WAC test strip; evaluation only).")
 WacDirOpt = typer.Option(None, "--wac-dir", help="wac world: folder of the LROC WAC mosaic "
                          "GeoTIFFs (default: $LUNANET_WAC_DIR, then the user cache).")
+TrackRegionOpt = typer.Option(None, "--track-region", help="wac world: the WAC region the "
+                              "tracks stay in: test (80-100 E, evaluation only), val (80-50 W) "
+                              "or train (50 W-80 E); default: the config's [world] "
+                              "track_region, else test.")
 DemDirOpt = typer.Option(None, "--dem-dir", help="Real world: DEM GeoTIFF or folder "
                          "(default: $LUNANET_DEM_DIR, the user cache, the region shipped in "
                          "the package).")
@@ -612,6 +616,19 @@ def _world_kind(world: str, *, wac: bool = False) -> str:
     return kind
 
 
+def _track_region(value: str | None) -> str | None:
+    """The ``--track-region`` value, checked (``None``: not given)."""
+    from lunanet.world import WAC_TRACK_REGIONS
+
+    if value is None:
+        return None
+    region = value.strip().lower()
+    if region not in WAC_TRACK_REGIONS:
+        raise ConfigError(f"--track-region must be one of {', '.join(WAC_TRACK_REGIONS)} (the "
+                          f"WAC test strip, validation or training region); got {value!r}")
+    return region
+
+
 def _check_wac_dir(wac_dir: Path | None, kind: str) -> None:
     """``--wac-dir`` only with the wac world (a mistyped ``--world`` would ignore it)."""
     if wac_dir is not None and kind != "wac":
@@ -797,6 +814,7 @@ def montecarlo_cmd(
                                      "default: the config's world, else real."),
     dem_dir: Path | None = DemDirOpt,
     wac_dir: Path | None = WacDirOpt,
+    track_region: str | None = TrackRegionOpt,
     map_name: str | None = ConfigMapOpt,
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
@@ -811,7 +829,8 @@ def montecarlo_cmd(
                          brightness=_csv(brightness, float, "--brightness"), seed=seed,
                          init=init, other_brightness_trajectories=other_brightness_trajectories,
                          world=None if world is None else _world_kind(world, wac=True),
-                         dem_dir=dem_dir, wac_dir=wac_dir, map=map_name)
+                         dem_dir=dem_dir, wac_dir=wac_dir, map=map_name,
+                         track_region=_track_region(track_region))
     _check_wac_dir(wac_dir, cfg.world.kind)
     _montecarlo_and_report(cfg, out, workers, scheduler, json_path, quiet)
 
@@ -1015,6 +1034,7 @@ def navigate_cmd(
                                      "default: the config's world, else real."),
     dem_dir: Path | None = DemDirOpt,
     wac_dir: Path | None = WacDirOpt,
+    track_region: str | None = TrackRegionOpt,
     map_name: str | None = ConfigMapOpt,
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
@@ -1033,7 +1053,8 @@ def navigate_cmd(
                          frames=frames, init=init, detectors=(detector,),
                          brightness=(brightness,),
                          world=None if world is None else _world_kind(world, wac=True),
-                         dem_dir=dem_dir, wac_dir=wac_dir, map=map_name)
+                         dem_dir=dem_dir, wac_dir=wac_dir, map=map_name,
+                         track_region=_track_region(track_region))
     _check_wac_dir(wac_dir, cfg.world.kind)
     info = trial_world_info(cfg)
     result = run_trial(cfg, detector, brightness, seed, progress=not quiet)

@@ -84,6 +84,8 @@ __all__ = [
     "renderer_sha256",
     "sample_frame_specs",
     "sample_training_specs",
+    "wac_footprint_coverage",
+    "wac_track_boxes",
 ]
 
 HELD_OUT_LON_DEG: tuple[float, float] = (150.0, 180.0)
@@ -497,30 +499,35 @@ def frame_limits(world: Any, camera: Camera, alt_km_max: float, region: str
     Real-world *training* frames (``region="train"``) also keep their footprint off
     :data:`TRAIN_EXCLUDED_LON_DEG`, since there the terrain is the test terrain.
 
-    The wac world (real pixels over the WAC test strip, for evaluation only) has no training
-    region: ``region="train"`` is refused; any other region means its track region (the WAC
-    test strip by default: ``centre_coverage``, footprints on the mosaic and the DEM).
+    The wac world: frame centres in its track region (``world.track_region``:
+    ``centre_coverage``), footprints on the mosaic and the DEM (:func:`wac_footprint_coverage`:
+    off :data:`TRAIN_EXCLUDED_LON_DEG` too in the validation and training regions, and
+    ``exclude_lon_deg`` set there). Over the WAC test strip (the default, evaluation only) or
+    with no track region, ``region="train"`` (training or tuning frames) is refused.
     ``alt_km_max`` is the highest altitude drawn (the wac world's callers pass
     :data:`lunanet.world.WAC_ALT_KM`).
 
     Raises
     ------
     ConfigError
-        ``region="train"`` in the wac world.
+        ``region="train"`` in a wac world over the test strip.
     """
     from lunanet.coverage import footprint_margin_deg, world_coverage
 
     if getattr(world, "kind", None) == "wac":
-        if region == "train":
+        track_region = getattr(world, "track_region", None)
+        held_out = track_region in (None, "test")
+        if region == "train" and held_out:
             raise ConfigError(
                 "the wac world flies over the WAC test strip, for evaluation only: no training "
                 "or tuning frames (region 'train', calibration) are drawn on it; use --world "
-                "real for those")
-        out = {"coverage": world_coverage(world),
+                "real, or the wac world's training region ([world] track_region = \"train\")")
+        out = {"coverage": wac_footprint_coverage(world),
                "margin_deg": footprint_margin_deg(camera, alt_km_max)}
-        if getattr(world, "track_region", None) is not None:
-            _, lon0, lon1, lat0, lat1 = WAC_REGIONS[world.track_region]
-            out["centre_coverage"] = [(lat0, lat1, lon0, lon1)]
+        if not held_out:
+            out["exclude_lon_deg"] = TRAIN_EXCLUDED_LON_DEG
+        if track_region is not None:
+            out["centre_coverage"] = wac_track_boxes(world)
         return out
     coverage = world_coverage(world)
     if coverage is None:
@@ -529,6 +536,51 @@ def frame_limits(world: Any, camera: Camera, alt_km_max: float, region: str
                            "margin_deg": footprint_margin_deg(camera, alt_km_max)}
     if region == "train":
         out["exclude_lon_deg"] = TRAIN_EXCLUDED_LON_DEG
+    return out
+
+
+def wac_track_boxes(world: Any) -> list[tuple[float, float, float, float]] | None:
+    """The box ``(lat_min, lat_max, lon_min, lon_max)`` (deg) of a wac world's track region
+    (:data:`WAC_REGIONS`), where its ground tracks and frame centres stay; None for other
+    worlds and for a wac world with no track region."""
+    region = getattr(world, "track_region", None) if getattr(world, "kind", None) == "wac" else None
+    if region is None:
+        return None
+    _, lon0, lon1, lat0, lat1 = WAC_REGIONS[region]
+    return [(lat0, lat1, lon0, lon1)]
+
+
+def wac_footprint_coverage(world: Any) -> list[tuple[float, float, float, float]] | None:
+    """Where a wac world's frame footprints may go: the mosaic and the DEM
+    (:func:`lunanet.coverage.world_coverage`), less the longitudes no training frame may
+    touch (:data:`TRAIN_EXCLUDED_LON_DEG`, 75-105 E and 150-180 E) when its track region is
+    the validation or the training region, so that nothing measured or checked there ever
+    sees the test strip. The coverage unchanged over the test strip and for other worlds."""
+    from lunanet.coverage import world_coverage
+
+    boxes = world_coverage(world)
+    if boxes is None or getattr(world, "kind", None) != "wac" or getattr(
+            world, "track_region", None) in (None, "test"):
+        return boxes
+    return _without_lon_bands(boxes, TRAIN_EXCLUDED_LON_DEG)
+
+
+def _without_lon_bands(boxes: Sequence[Sequence[float]],
+                       bands: Sequence[tuple[float, float]]
+                       ) -> list[tuple[float, float, float, float]]:
+    """Coverage boxes (deg) with the east-longitude bands ``[lo, hi)`` cut out (any wrapping of
+    the bands; a box may be split in two)."""
+    out = [tuple(float(v) for v in b) for b in boxes]
+    for lo, hi in bands:
+        nxt = []
+        for la0, la1, lo0, lo1 in out:
+            pieces = [(lo0, lo1)]
+            for shift in (-360.0, 0.0, 360.0):
+                b0, b1 = lo + shift, hi + shift
+                pieces = [q for a0, a1 in pieces
+                          for q in ((a0, min(a1, b0)), (max(a0, b1), a1)) if q[0] < q[1]]
+            nxt += [(la0, la1, a0, a1) for a0, a1 in pieces]
+        out = nxt
     return out
 
 

@@ -75,6 +75,7 @@ __all__ = [
     "MARIA",
     "REAL_SURFACE_KINDS",
     "WAC_ALT_KM",
+    "WAC_TRACK_REGIONS",
     "WORLD_KINDS",
     "RealWorld",
     "TrueCraters",
@@ -95,6 +96,11 @@ WAC_ALT_KM = 350.0
 the matcher evaluation's frames): a 256 px, 70 deg frame then has ~1.9 km pixels, the WAC
 mosaic's own (0.0625 deg = 1.895 km)."""
 
+WAC_TRACK_REGIONS = ("test", "val", "train")
+"""Regions of the WAC mosaic a wac world's tracks may be put in (``WacWorld.track_region``,
+scenario ``[world] track_region``): the test strip (default, evaluation only), the validation
+and the training region (:data:`lunanet.protocol.WAC_REGIONS` gives their bounds)."""
+
 REAL_SURFACE_KINDS = ("real", "wac")
 """World kinds whose surface is the real Moon (the GLD100 elevation model, the catalogs' real
 errors): ``"real"`` renders the DEM, ``"wac"`` shows the LROC WAC mosaic's pixels on it."""
@@ -110,15 +116,16 @@ def is_real_surface(kind) -> bool:
 
 def noise_world_kind(kind: str) -> str:
     """The world kind whose measured noise figures and filter tuning a world of ``kind`` flies
-    with: its own for ``"real"`` and ``"synthetic"``; ``"real"`` for ``"wac"``.
+    with: its own, for each of ``"real"``, ``"synthetic"`` and ``"wac"``.
 
-    Nothing is measured or tuned on the wac world (it flies over the WAC test strip, which is
-    for evaluation only). Its catalog error is the real world's by construction (the same
-    unperturbed catalogs over the same GLD100 terrain), so the real world's measured landmark
-    figures are the nearest measured ones; the detectors' centre noise on real pixels may
-    differ from that on rendered real terrain, which the wac world's results show.
+    The wac world's figures (``measured_noise.json``, entry ``wac``) are measured on real WAC
+    pixels in the WAC *training* region (``python -m benchmarks.bench_noise_model --world wac
+    --wac-region train``: :class:`WacWorld` with ``track_region="train"``, footprints kept off
+    75-105 E), never on the test strip the wac world evaluates over. Until issue 30 item 4 the
+    wac world borrowed the real (rendered-terrain) world's figures, which left the filter
+    overconfident on real pixels (mean NEES 17 LunaNet, 9 trinary).
     """
-    return "real" if kind == "wac" else kind
+    return kind
 
 # Major maria as (name, centre lat deg, centre lon deg, diameter km), after the IAU Gazetteer
 # of Planetary Nomenclature; Oceanus Procellarum and Frigoris are irregular and are drawn as
@@ -823,9 +830,12 @@ class WacWorld(RealWorld):
         World seed (kept for the common interface; nothing random is drawn in this world).
     track_region : str or None
         The WAC region (:data:`lunanet.protocol.WAC_REGIONS`) the closed-loop ground tracks
-        stay inside: ``"test"`` (80-100 E, 35 S-35 N; default: this world is for evaluation),
-        or ``None``: anywhere the mosaic and the DEM cover. Frame footprints must in any case
-        lie inside the mosaic.
+        and frame centres stay inside (:data:`WAC_TRACK_REGIONS`): ``"test"`` (80-100 E,
+        35 S-35 N; default: evaluation), ``"val"`` (80-50 W: consistency checks) or
+        ``"train"`` (50 W-80 E: measuring the noise figures), or ``None``: anywhere the mosaic
+        and the DEM cover. Frame footprints must in any case lie inside the mosaic; in the
+        ``"val"`` and ``"train"`` regions they are also kept off the longitudes no training
+        frame may touch (75-105 E, :func:`lunanet.protocol.wac_footprint_coverage`).
 
     Notes
     -----
@@ -837,9 +847,9 @@ class WacWorld(RealWorld):
 
     def __init__(self, catalog: CraterCatalog, *, dem=None, dem_dir=None, mosaic=None,
                  wac_dir=None, seed: int = 0, track_region: str | None = "test") -> None:
-        if track_region is not None and track_region not in ("train", "val", "test"):
-            raise ConfigError(f"WacWorld track_region must be one of train, val, test or None; "
-                              f"got {track_region!r}")
+        if track_region is not None and track_region not in WAC_TRACK_REGIONS:
+            raise ConfigError(f"unknown wac track_region {track_region!r}; accepted: "
+                              f"{', '.join(WAC_TRACK_REGIONS)}")
         super().__init__(catalog, dem=dem, dem_dir=dem_dir, seed=seed, background=False,
                          copernican=False)
         self.wac_dir = wac_dir
@@ -861,7 +871,8 @@ _REAL_WORLDS: OrderedDict[tuple, RealWorld] = OrderedDict()
 
 
 def make_world(kind: str, *, seed: int = 0, dem_dir=None, dem=None,
-               map_name: str = DEFAULT_MAP, data_dir=None, wac_dir=None) -> World:
+               map_name: str = DEFAULT_MAP, data_dir=None, wac_dir=None,
+               track_region: str = "test") -> World:
     """The true world of a simulation, by name, on the crater map ``map_name``.
 
     Parameters
@@ -887,6 +898,9 @@ def make_world(kind: str, *, seed: int = 0, dem_dir=None, dem=None,
     wac_dir : path-like, optional
         WAC mosaic folder for ``"wac"`` (``None``: ``$LUNANET_WAC_DIR``, then the user cache);
         ignored otherwise.
+    track_region : {"test", "val", "train"}
+        ``"wac"``: the WAC region its tracks and frames are put in (:class:`WacWorld`);
+        ignored otherwise.
 
     Returns
     -------
@@ -897,7 +911,7 @@ def make_world(kind: str, *, seed: int = 0, dem_dir=None, dem=None,
     Raises
     ------
     ConfigError
-        Unknown ``kind`` or bad seed.
+        Unknown ``kind``, bad seed or unknown ``track_region``.
     DataNotFoundError
         ``"real"`` or ``"wac"`` and no DEM found, or ``"wac"`` and no WAC mosaic found (the
         message lists where it looked).
@@ -913,25 +927,29 @@ def make_world(kind: str, *, seed: int = 0, dem_dir=None, dem=None,
             return default_world(int(seed))
         return World(catalog, seed=int(seed))
     if name == "wac":
+        if track_region not in WAC_TRACK_REGIONS:
+            raise ConfigError(f"unknown wac track_region {track_region!r}; accepted: "
+                              f"{', '.join(WAC_TRACK_REGIONS)}")
         from lunanet.render.wac import load_wac_mosaic  # render stage: see WacWorld's Notes
 
         mosaic = load_wac_mosaic(wac_dir)  # first: a missing mosaic is named before the DEM
     if dem is not None:
         if name == "wac":
-            return WacWorld(catalog, dem=dem, mosaic=mosaic, wac_dir=wac_dir, seed=int(seed))
+            return WacWorld(catalog, dem=dem, mosaic=mosaic, wac_dir=wac_dir, seed=int(seed),
+                            track_region=track_region)
         return RealWorld(catalog, dem=dem, seed=int(seed))
     # The DEM a None dem_dir means depends on $LUNANET_DEM_DIR at the time of the call.
     key = (int(seed), str(dem_dir) if dem_dir is not None else
            "$" + os.environ.get("LUNANET_DEM_DIR", ""), id(catalog))
     if name == "wac":
-        key = (*key, "wac", id(mosaic))
+        key = (*key, "wac", id(mosaic), track_region)
     hit = _REAL_WORLDS.get(key)
     if hit is None or hit.catalog is not catalog:
         from lunanet.render.dem import load_dem  # render stage: see RealWorld's Notes
 
         if name == "wac":
             hit = WacWorld(catalog, dem=load_dem(dem_dir), dem_dir=dem_dir, mosaic=mosaic,
-                           wac_dir=wac_dir, seed=int(seed))
+                           wac_dir=wac_dir, seed=int(seed), track_region=track_region)
         else:
             hit = RealWorld(catalog, dem=load_dem(dem_dir), dem_dir=dem_dir, seed=int(seed))
         _REAL_WORLDS[key] = hit

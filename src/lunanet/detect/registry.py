@@ -111,8 +111,8 @@ def _check_pair(name: str, world: str) -> str:
     key = str(name).strip().lower()
     if key not in _FACTORIES:
         raise ConfigError(f"unknown detector {name!r}; accepted: {', '.join(DETECTOR_NAMES)}")
-    if world not in ("real", "synthetic"):
-        raise ConfigError(f"unknown world {world!r}; accepted: real, synthetic")
+    if world not in ("real", "synthetic", "wac"):
+        raise ConfigError(f"unknown world {world!r}; accepted: real, synthetic, wac")
     return key
 
 

@@ -209,8 +209,9 @@ def landmark_model(measured: dict | None, world: str, catalog_sigma_m: float
     (:func:`lunanet.detect.registry.measured_noise`) in ``world``, or None (no static term
     measured).
 
-    Real world: the measured ``landmark`` figures as they are (they hold the catalog's real
-    error and the detector's view of the real rim). Synthetic world: the detector's static
+    Real and wac worlds: the measured ``landmark`` figures as they are (they hold the
+    catalog's real error and the detector's view of the real rim; in the wac world also the
+    WAC mosaic's misregistration against the catalogs). Synthetic world: the detector's static
     per-crater offset (``landmark``) added in quadrature to the world's catalog error that the
     filter assumes, ``catalog_sigma_m`` (m): ``s0 = hypot(catalog_sigma_m, s0_det)``, ``k =
     k_det``.
@@ -218,7 +219,7 @@ def landmark_model(measured: dict | None, world: str, catalog_sigma_m: float
     if not measured or not measured.get("landmark"):
         return None
     lm = measured["landmark"]
-    if world == "real":
+    if world in ("real", "wac"):
         return CatalogErrorModel.from_dict(lm)
     return CatalogErrorModel(**{
         s: SourceError(math.hypot(float(catalog_sigma_m), float(lm[s]["s0_m"])),

@@ -143,7 +143,11 @@ class WorldConfig(_Model):
     :data:`lunanet.world.WAC_ALT_KM`, 350 km); ``seed`` seeds the world's random parts (the
     sub-DEM craters of the real world). ``position_sigma_m``, ``diameter_sigma_frac`` and
     ``background`` shape the synthetic world; the real world uses ``background`` only, the
-    wac world none of them.
+    wac world none of them. ``track_region`` (wac world only) is the WAC region its tracks
+    stay in (:data:`lunanet.world.WAC_TRACK_REGIONS`): ``"test"`` (the default, the test strip
+    80-100 E: evaluation only), ``"val"`` (80-50 W) or ``"train"`` (50 W-80 E); in the last
+    two the frame footprints are kept off 75-105 E. Left out of the TOML and the digest at its
+    default, so earlier runs keep theirs.
     """
 
     kind: Literal["real", "synthetic", "wac"] = "real"
@@ -153,6 +157,23 @@ class WorldConfig(_Model):
     position_sigma_m: float = _finite(100.0, ge=0.0)
     diameter_sigma_frac: float = _finite(0.05, ge=0.0, lt=0.5)
     background: bool = True
+    track_region: str = "test"
+
+    @field_validator("track_region", mode="before")
+    @classmethod
+    def _known_track_region(cls, v):
+        regions = ("test", "val", "train")  # lunanet.world.WAC_TRACK_REGIONS (light module)
+        if not isinstance(v, str) or v.strip().lower() not in regions:
+            raise ValueError(f"unknown track_region {v!r}; accepted: {', '.join(regions)} "
+                             "(the WAC test strip, validation or training region)")
+        return v.strip().lower()
+
+    @model_validator(mode="after")
+    def _track_region_wac_only(self) -> WorldConfig:
+        if self.track_region != "test" and self.kind != "wac":
+            raise ValueError(f"track_region {self.track_region!r} is the wac world's setting "
+                             f"(WAC mosaic regions); this world is {self.kind!r}")
+        return self
 
 
 class MapConfig(_Model):
@@ -283,6 +304,11 @@ class FilterConfig(_Model):
         world_kind = _noise_kind(world_kind)
         if world_kind == "real" and detector in MEASURED_REAL_CATALOG_ERROR:
             return MEASURED_REAL_CATALOG_ERROR[detector]
+        if world_kind == "wac" and detector in DETECTOR_NAMES:
+            # as measured (catalog error, WAC misregistration and the detector's view of the
+            # rim in real pixels), like the real world's
+            return landmark_model(_measured(detector, world_kind), world_kind,
+                                  self.feature_sigma_m)
         if world_kind == "synthetic" and detector in DETECTOR_NAMES:
             return landmark_model(_measured(detector, world_kind), world_kind,
                                   self.feature_sigma_m)
@@ -392,9 +418,10 @@ DEFAULT_DIAMETER_SIGMA_FRAC = 0.10
 
 
 def _noise_kind(world_kind: str) -> str:
-    """The world kind whose measured figures a world flies with: the wac world the real
-    world's (:func:`lunanet.world.noise_world_kind` says why); imported lazily, as importing
-    :mod:`lunanet.world` here would pull the catalog into ``import lunanet.sim.scenario``."""
+    """The world kind whose measured figures a world flies with
+    (:func:`lunanet.world.noise_world_kind`: each world its own); imported lazily, as
+    importing :mod:`lunanet.world` here would pull the catalog into ``import
+    lunanet.sim.scenario``."""
     if world_kind == "wac":
         from lunanet.world import noise_world_kind
 
@@ -732,6 +759,8 @@ class ScenarioConfig(_Model):
                               ("recovery", RecoveryConfig()), ("map", MapConfig())):
             if getattr(self, name) == default:
                 del data[name]
+        if data["world"].get("track_region") == "test":  # the default: earlier digests kept
+            del data["world"]["track_region"]
         return data
 
     def to_toml(self) -> str:
@@ -785,8 +814,8 @@ def load_config(path: str | Path | None = None, *, missing_world_kind: str | Non
 
     Overrides use top-level field names (``frames=60``, ``detectors=("lunanet",)``), plus
     ``world="real" | "synthetic" | "wac"`` (the world kind, kept with the file's other
-    ``[world]`` settings), ``dem_dir`` (the real and wac worlds' DEM folder) and ``wac_dir``
-    (the wac world's mosaic folder).
+    ``[world]`` settings), ``dem_dir`` (the real and wac worlds' DEM folder), ``wac_dir``
+    (the wac world's mosaic folder) and ``track_region`` (the wac world's WAC region).
     ``missing_world_kind`` is the world kind of a file that names none (``"synthetic"`` for
     run folders written before the world switch); ``None``: the default, ``"real"``.
     Relative ``[world] dem_dir`` and ``[map] data_dir`` in the file are read against the
@@ -816,6 +845,7 @@ def load_config(path: str | Path | None = None, *, missing_world_kind: str | Non
     if missing_world_kind is not None and "kind" not in world:
         world["kind"] = missing_world_kind
     kind = overrides.pop("world", None)
+    track_region = overrides.pop("track_region", None)
     dem_dir = overrides.pop("dem_dir", None)
     wac_dir = overrides.pop("wac_dir", None)
     map_source = overrides.pop("map", None)
@@ -835,6 +865,8 @@ def load_config(path: str | Path | None = None, *, missing_world_kind: str | Non
         world["dem_dir"] = str(dem_dir)
     if wac_dir is not None:
         world["wac_dir"] = str(wac_dir)
+    if track_region is not None:
+        world["track_region"] = track_region
     if world:
         data["world"] = world
     data.update({k: v for k, v in overrides.items() if v is not None})

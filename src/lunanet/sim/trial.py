@@ -100,15 +100,17 @@ _LOST_ALT = 8
 def _world(kind: str, seed: int, position_sigma_m: float, diameter_sigma_frac: float,
            background: bool, dem_dir: str | None, map_source: str = "head-povilaitis",
            map_dir: str | None = None, env_dem_dir: str | None = None,
-           wac_dir: str | None = None, env_wac_dir: str | None = None):
+           wac_dir: str | None = None, env_wac_dir: str | None = None,
+           track_region: str = "test"):
     """``env_dem_dir`` / ``env_wac_dir``: ``$LUNANET_DEM_DIR`` / ``$LUNANET_WAC_DIR`` when
-    ``dem_dir`` / ``wac_dir`` is None, keys of the cache only (the searches read them)."""
+    ``dem_dir`` / ``wac_dir`` is None, keys of the cache only (the searches read them);
+    ``track_region``: the wac world's WAC region."""
     from lunanet.world import World, make_world
 
     catalog = load_map(map_source, map_dir)
     if kind == "wac":
         return make_world("wac", seed=seed, dem_dir=dem_dir, map_name=map_source,
-                          data_dir=map_dir, wac_dir=wac_dir)
+                          data_dir=map_dir, wac_dir=wac_dir, track_region=track_region)
     if kind == "real":
         world = make_world("real", seed=seed, dem_dir=dem_dir, map_name=map_source,
                            data_dir=map_dir)
@@ -129,14 +131,10 @@ def _world(kind: str, seed: int, position_sigma_m: float, diameter_sigma_frac: f
 
 def _track_boxes(world) -> list[tuple[float, float, float, float]] | None:
     """The boxes a world's ground tracks themselves stay in: the wac world's WAC region
-    (:data:`lunanet.protocol.WAC_REGIONS`, ``world.track_region``); None for the others."""
-    region = getattr(world, "track_region", None) if getattr(world, "kind", None) == "wac" else None
-    if region is None:
-        return None
-    from lunanet.protocol import WAC_REGIONS
+    (:func:`lunanet.protocol.wac_track_boxes`, ``world.track_region``); None for the others."""
+    from lunanet.protocol import wac_track_boxes
 
-    _, lon0, lon1, lat0, lat1 = WAC_REGIONS[region]
-    return [(lat0, lat1, lon0, lon1)]
+    return wac_track_boxes(world)
 
 
 def scenario_world(config: ScenarioConfig):
@@ -161,7 +159,7 @@ def scenario_world(config: ScenarioConfig):
         env_wac = os.environ.get(ENV_WAC_DIR) if w.wac_dir is None else None
         return _world(w.kind, w.seed, w.position_sigma_m, w.diameter_sigma_frac, w.background,
                       w.dem_dir, config.map.source, config.map.data_dir, env_dem, w.wac_dir,
-                      env_wac)
+                      env_wac, w.track_region)
     return _world(w.kind, w.seed, w.position_sigma_m, w.diameter_sigma_frac, w.background,
                   w.dem_dir, config.map.source, config.map.data_dir, env_dem)
 
@@ -288,6 +286,12 @@ class TrajectorySetup:
         self.camera = Camera(c.camera.width, c.camera.height, c.camera.fov_deg)
         self.world = scenario_world(c)
         coverage = trajectory_coverage(self.world)
+        if getattr(self.world, "track_region", "test") not in ("test", None):
+            from lunanet.protocol import wac_footprint_coverage
+
+            # the wac world's validation / training region: footprints kept off 75-105 E and
+            # 150-180 E as well
+            coverage = wac_footprint_coverage(self.world)
         kwargs = {}
         if coverage is not None:
             # +2 km: J2 makes the near-circular orbit breathe by well under a kilometre.
