@@ -145,5 +145,5 @@ def test_the_mosaic_is_found_like_the_dem(tmp_path, monkeypatch):
 
 def test_world_kinds_and_their_noise_tables():
     assert is_real_surface("real") and is_real_surface("wac") and not is_real_surface("synthetic")
-    assert noise_world_kind("wac") == "real"
+    assert noise_world_kind("wac") == "wac"  # its own figures (issue 30 item 4)
     assert noise_world_kind("real") == "real" and noise_world_kind("synthetic") == "synthetic"

@@ -54,12 +54,14 @@ def test_the_wac_world_flies_at_350_km_unless_told(tmp_path):
         load_config(None, world="wacky")
 
 
-def test_the_wac_world_flies_with_the_real_worlds_measured_figures():
+def test_the_wac_world_flies_with_its_own_measured_figures():
+    # Since issue 30 item 4 (tests/sim/test_wac_track_region.py has the details): measured on
+    # WAC training-region pixels, not borrowed from the rendered-terrain real world.
     wac, real = load_config(None, world="wac"), load_config(None, world="real")
     for det in ("lunanet", "trinary"):
         a = wac.filter.noise_figures(det, "wac", wac.match).to_dict()
         b = real.filter.noise_figures(det, "real", real.match).to_dict()
-        assert a == b
+        assert a != b and a["sources"]["pixel_sigma_px"].startswith(f"measured {det}/wac")
     assert wac.digest() != real.digest()  # the world kind is part of the digest
 
 
