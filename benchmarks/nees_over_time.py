@@ -7,7 +7,8 @@ the run, the 6-D NEES of each trial (``trials/*.npz``, key ``nees``) is averaged
 consistent filter that mean is ``chi2(6 N) / N`` (Bar-Shalom, Li & Kirubarajan 2001, sec.
 5.4.2), and issue 15's target is the mean inside its two-sided 95 % interval on at least 80 % of
 the frames over 20 trajectories. Prints the share of frames inside, above and below, and writes
-them as JSON (``--out``, default ``RUN_DIR/nees_over_time.json``).
+them as JSON (``--out``, default ``RUN_DIR/nees_over_time.json``), with the share of single
+(trajectory, frame) NEES values inside the one-run ``chi2(6)`` 95 % interval.
 """
 
 from __future__ import annotations
@@ -53,8 +54,17 @@ def nees_over_time(run_dir: Path, trajectories: int = 20, dof: int = 6) -> list[
             "inside_fraction": float(np.mean((mean[ok] >= lo) & (mean[ok] <= hi))),
             "above_fraction": float(np.mean(mean[ok] > hi)),
             "below_fraction": float(np.mean(mean[ok] < lo)),
+            # every (trajectory, frame) NEES against the single-run chi2(dof) 95 % interval
+            "single_interval": [float(chi2.ppf(0.025, dof)), float(chi2.ppf(0.975, dof))],
+            "single_inside_fraction": _inside(nees[:, 1:], chi2.ppf(0.025, dof),
+                                              chi2.ppf(0.975, dof)),
         })
     return rows
+
+
+def _inside(values: np.ndarray, lo: float, hi: float) -> float:
+    v = values[np.isfinite(values)]
+    return float(np.mean((v >= lo) & (v <= hi))) if len(v) else float("nan")
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -67,12 +77,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
         raise ConfigError(f"--trajectories must be >= 1; got {a.trajectories}")
     rows = nees_over_time(a.run_dir, a.trajectories)
     print(f"{'detector':<9}{'bright.':>8}{'traj':>6}{'mean NEES':>10}{'inside':>8}{'above':>7}"
-          f"{'below':>7}  95 % interval")
+          f"{'below':>7}  95 % interval  (single frames inside chi2(6) 95 %)")
     for r in rows:
         print(f"{r['detector']:<9}{r['brightness']:>8.1f}{r['trajectories']:>6}"
               f"{r['mean_nees']:>10.2f}{100 * r['inside_fraction']:>7.0f}%"
               f"{100 * r['above_fraction']:>6.0f}%{100 * r['below_fraction']:>6.0f}%"
-              f"  [{r['interval'][0]:.2f}, {r['interval'][1]:.2f}]")
+              f"  [{r['interval'][0]:.2f}, {r['interval'][1]:.2f}]"
+              f"  ({100 * r['single_inside_fraction']:.0f}%)")
     from lunanet.files import atomic_write_text
 
     out = a.out or a.run_dir / "nees_over_time.json"
