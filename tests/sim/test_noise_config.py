@@ -83,6 +83,7 @@ def test_digest_of_a_config_without_a_model_is_unchanged():
     del data["match"]  # a [match] at its defaults is not hashed either
     del data["faults"], data["recovery"]  # nor [faults] and [recovery] at theirs (issue 16)
     del data["map"]  # nor [map] at its default, the Head + Povilaitis map (issue 26)
+    del data["world"]["track_region"]  # nor the wac track region at its default (issue 30)
     assert cfg.measured_noise_figures() == {}
     assert cfg.digest() == hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
 

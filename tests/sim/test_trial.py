@@ -137,5 +137,6 @@ def test_digest_includes_the_world_kind_and_keeps_old_digests():
     del old["match"]  # a [match] at its defaults is not hashed either (issue 17)
     del old["faults"], old["recovery"]  # nor [faults] and [recovery] at theirs (issue 16)
     del old["map"]  # nor [map] at its default, the Head + Povilaitis map (issue 26)
+    del old["world"]["track_region"]  # nor the wac track region at its default (issue 30)
     legacy = hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()
     assert syn.digest() == legacy
