@@ -393,6 +393,46 @@ def _structure_function(obs: list[dict], max_lag: int = 9) -> list[dict]:
             for k, v in diffs.items() if len(v) >= 10]
 
 
+FRAME_COMMON_MIN_CRATERS = 5
+
+
+def _frame_common(obs: list[dict]) -> dict:
+    """The part of the ground offsets common to the craters of one frame (m, per axis).
+
+    Per frame with at least :data:`FRAME_COMMON_MIN_CRATERS` catalog craters, the mean of their
+    ground offsets (east, north): its RMS over frames, and what independent per-crater errors
+    alone would leave in such a mean (the robust per-axis scatter about the frame means over
+    the square root of the frame's crater count, RMS over frames); ``excess_sigma_m`` is the
+    root of the difference, the frame-common error (an image-to-map misregistration, a bias
+    of the detector) that a filter treating each landmark as independent cannot average
+    away. Informational: no filter uses it.
+    """
+    groups: dict = {}
+    for o in obs:
+        groups.setdefault((o["track"], o["frame"]), []).append(o["offset_en_m"])
+    means, counts, resid = [], [], []
+    for rows in groups.values():
+        if len(rows) < FRAME_COMMON_MIN_CRATERS:
+            continue
+        e = np.array(rows, dtype=float)
+        means.append(e.mean(axis=0))
+        counts.append(len(e))
+        resid.append(e - e.mean(axis=0))
+    if not means:
+        return {"frames": 0}
+    means, counts = np.array(means), np.array(counts, dtype=float)
+    sig = _robust_sigma_2d(np.concatenate(resid))
+    rms = np.sqrt(np.mean(means**2, axis=0))
+    indep = float(np.sqrt(np.mean(sig**2 / counts)))
+    return {"frames": int(len(means)), "craters_per_frame_mean": float(counts.mean()),
+            "mean_en_m": [float(x) for x in means.mean(axis=0)],
+            "rms_en_m": [float(x) for x in rms],
+            "independent_sigma_m": indep,
+            "residual_sigma_m": sig,
+            "excess_sigma_m": [float(math.sqrt(max(float(r) ** 2 - indep**2, 0.0)))
+                               for r in rms]}
+
+
 def _analyse(obs: list[dict]) -> dict:
     """Per source: static offsets fitted, pixel noise pooled, radius errors, bins, bias."""
     out: dict = {}
@@ -414,6 +454,7 @@ def _analyse(obs: list[dict]) -> dict:
         means[int(c)] = off[rows].mean(axis=0)
         crater_rows[int(c)] = rows
     out["pixel_noise"] = pix
+    out["frame_common"] = _frame_common(obs)
     out["all_offsets_px"] = _q(np.hypot(*off_px.T))
     for s_idx, s_name in enumerate(SOURCES):
         cs = [c for c in means if src[crater_rows[c][0]] == s_idx]
@@ -658,6 +699,15 @@ def _print(result: dict) -> None:
               f"{pf.get('q_radius', float('nan')):.4f}; by radius robust "
               + ", ".join(f"{q['r_px'][0]}-{q['r_px'][1] or ''} px: {q['sigma_px_robust']:.2f}"
                           for q in p.get("by_radius_px", [])))
+    for name, a in result["detectors"].items():
+        fc = a.get("frame_common") or {}
+        if fc.get("frames"):
+            print(f"{name:8s} frame-common ground offset ({fc['frames']} frames, "
+                  f"{fc['craters_per_frame_mean']:.1f} craters): mean E/N "
+                  f"{fc['mean_en_m'][0]:.0f}/{fc['mean_en_m'][1]:.0f} m, rms "
+                  f"{fc['rms_en_m'][0]:.0f}/{fc['rms_en_m'][1]:.0f} m, independent errors "
+                  f"alone {fc['independent_sigma_m']:.0f} m: excess "
+                  f"{fc['excess_sigma_m'][0]:.0f}/{fc['excess_sigma_m'][1]:.0f} m")
     print("\ncalibration of the fitted model on its craters (2-D NIS = |e|^2 / sigma^2; a "
           "Gaussian: mean/2 = 1, median/2 = 0.69, 5 % beyond the 95 % quantile, 0.1 % beyond "
           "99.9 %)")
@@ -697,7 +747,9 @@ def package_entries(result: dict, result_path: Path | None = None) -> dict:
     offset fit, ``landmark_core``, scaled by ``landmark_scale`` to the second moment of all the
     craters, outliers included), ``diameter_sigma_frac``
     (detected over catalog radius, root sum square of bias and spread), ``radius_bias_frac``,
-    ``radius_sigma_frac`` (per frame), ``sun_bias_over_r``, ``tails`` and ``provenance``
+    ``radius_sigma_frac`` (per frame), ``sun_bias_over_r``, ``tails``, ``frame_common`` (the
+    frame-common part of the ground offsets, :func:`_frame_common`; informational) and
+    ``provenance``
     (command, frames, seed, world seed, weights SHA-256, detector fingerprint, renderer, date).
     """
     import datetime
@@ -747,6 +799,7 @@ def package_entries(result: dict, result_path: Path | None = None) -> dict:
             "sun_bias_over_r_sem": (m.get("sun_bias") or {}).get("along_over_r_sem"),
             "static_sigma_px": m["static_px"]["sigma_px_robust"],
             "tails": {k: v for k, v in m["tails"].items() if k != "gaussian"},
+            "frame_common": a.get("frame_common"),
             "provenance": {
                 "command": result["command"],
                 "result": None if result_path is None else str(result_path),
