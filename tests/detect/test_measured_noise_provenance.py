@@ -15,8 +15,9 @@ def test_lunanet_noise_was_measured_with_the_shipped_weights():
                        .read_text())
     shipped = json.loads(checksum_path(DEFAULT_WEIGHTS).read_text())["sha256"]
     entries = table["detectors"]["lunanet"]
-    assert set(entries) == {"real", "synthetic"}
+    assert set(entries) == {"real", "synthetic", "wac"}
     for world, entry in entries.items():
         prov = entry["provenance"]
         assert prov["weights_sha256"] == shipped, (world, prov["weights_sha256"])
-        assert prov["region"] == "train"  # never measured on held-out or test frames
+        # never measured on held-out or test frames (the wac world: its WAC training region)
+        assert prov["region"] == ("wac-train" if world == "wac" else "train")
