@@ -1,6 +1,7 @@
 """Benchmark: the catalog-plus-detection error of real detectors in the real world, measured.
 
-Run: ``nice -n 10 python -m benchmarks.bench_noise_model [--tracks 80] [--per-track 5]
+Run: ``nice -n 10 python -m benchmarks.bench_noise_model [--world real|synthetic|wac]
+[--wac-region train|val] [--tracks 80] [--per-track 5]
 [--spacing 10] [--seed 0] [--detectors lunanet,trinary] [--weights PATH] [--dem-dir PATH]
 [--observations] [--from-json PATH] [--out benchmarks/results/noise_model_real.json]``
 (``--from-json`` redoes the analysis of a result written with ``--observations``). Needs the
@@ -18,6 +19,16 @@ Frames
     apart along its orbit (two-body + J2 from a circular state), with the sun fixed in the
     Moon-fixed frame, so that a crater is seen several times in one pass, as the navigator
     sees it.
+
+    Wac world (``--world wac``: real LROC WAC pixels on the GLD100 terrain,
+    :class:`lunanet.world.WacWorld`, needs ``$LUNANET_WAC_DIR``): the same tracks at the wac
+    world's 350 km (:data:`lunanet.world.WAC_ALT_KM`), their starts in the WAC training region
+    (``--wac-region train``, 50 W-80 E; ``val``: the validation region, 80-50 W, for a
+    cross-check) and every footprint, grown by the track's length, off 75-105 E and 150-180 E
+    (:func:`lunanet.protocol.frame_limits`), so that the test strip is never looked at; the
+    sun's azimuth is the mosaic's (:data:`lunanet.render.wac.WAC_SUN_AZIMUTH_DEG`; the
+    elevation drawn only labels the frame). The static part then also holds the mosaic's
+    misregistration against the catalogs (up to ~1 km, ``shared/data/real/README.md``).
 Association
     Each detection is paired one to one (:func:`scipy.optimize.linear_sum_assignment` on the
     centre distance over the true radius) with a true rim of the frame (catalog or sub-DEM
@@ -395,6 +406,46 @@ def _structure_function(obs: list[dict], max_lag: int = 9) -> list[dict]:
             for k, v in diffs.items() if len(v) >= 10]
 
 
+FRAME_COMMON_MIN_CRATERS = 5
+
+
+def _frame_common(obs: list[dict]) -> dict:
+    """The part of the ground offsets common to the craters of one frame (m, per axis).
+
+    Per frame with at least :data:`FRAME_COMMON_MIN_CRATERS` catalog craters, the mean of their
+    ground offsets (east, north): its RMS over frames, and what independent per-crater errors
+    alone would leave in such a mean (the robust per-axis scatter about the frame means over
+    the square root of the frame's crater count, RMS over frames); ``excess_sigma_m`` is the
+    root of the difference, the frame-common error (an image-to-map misregistration, a bias
+    of the detector) that a filter treating each landmark as independent cannot average
+    away. Informational: no filter uses it.
+    """
+    groups: dict = {}
+    for o in obs:
+        groups.setdefault((o["track"], o["frame"]), []).append(o["offset_en_m"])
+    means, counts, resid = [], [], []
+    for rows in groups.values():
+        if len(rows) < FRAME_COMMON_MIN_CRATERS:
+            continue
+        e = np.array(rows, dtype=float)
+        means.append(e.mean(axis=0))
+        counts.append(len(e))
+        resid.append(e - e.mean(axis=0))
+    if not means:
+        return {"frames": 0}
+    means, counts = np.array(means), np.array(counts, dtype=float)
+    sig = _robust_sigma_2d(np.concatenate(resid))
+    rms = np.sqrt(np.mean(means**2, axis=0))
+    indep = float(np.sqrt(np.mean(sig**2 / counts)))
+    return {"frames": int(len(means)), "craters_per_frame_mean": float(counts.mean()),
+            "mean_en_m": [float(x) for x in means.mean(axis=0)],
+            "rms_en_m": [float(x) for x in rms],
+            "independent_sigma_m": indep,
+            "residual_sigma_m": sig,
+            "excess_sigma_m": [float(math.sqrt(max(float(r) ** 2 - indep**2, 0.0)))
+                               for r in rms]}
+
+
 def _analyse(obs: list[dict]) -> dict:
     """Per source: static offsets fitted, pixel noise pooled, radius errors, bins, bias."""
     out: dict = {}
@@ -416,6 +467,7 @@ def _analyse(obs: list[dict]) -> dict:
         means[int(c)] = off[rows].mean(axis=0)
         crater_rows[int(c)] = rows
     out["pixel_noise"] = pix
+    out["frame_common"] = _frame_common(obs)
     out["all_offsets_px"] = _q(np.hypot(*off_px.T))
     for s_idx, s_name in enumerate(SOURCES):
         cs = [c for c in means if src[crater_rows[c][0]] == s_idx]
@@ -491,7 +543,17 @@ def _detectors(names: list[str], weights: str | None, trinary_params: str | None
 def run(args: argparse.Namespace) -> dict:
     cam = Camera()
     f = cam.focal_px
-    if args.world == "real":
+    alt_km = (80.0, 120.0)
+    if args.world == "wac":
+        from lunanet.world import WAC_ALT_KM
+
+        dem_dir = args.dem_dir or os.environ.get("LUNANET_DEM_DIR") or str(_DEFAULT_DEM)
+        world = make_world("wac", seed=args.world_seed, dem_dir=dem_dir,
+                           map_name=getattr(args, "map", DEFAULT_MAP),
+                           track_region=args.wac_region)
+        nav_cat = catalog_on_dem(world.catalog, world.dem)
+        alt_km = (WAC_ALT_KM, WAC_ALT_KM)
+    elif args.world == "real":
         dem_dir = args.dem_dir or os.environ.get("LUNANET_DEM_DIR") or str(_DEFAULT_DEM)
         world = make_world("real", seed=args.world_seed, dem_dir=dem_dir,
                            map_name=getattr(args, "map", DEFAULT_MAP))
@@ -499,17 +561,23 @@ def run(args: argparse.Namespace) -> dict:
     else:
         world = make_world("synthetic", seed=args.world_seed)
         nav_cat = world.catalog
-    alt_lo, alt_hi = _alt_range(getattr(args, "alt_km", None))
-    limits = frame_limits(world, cam, alt_hi + 2.0, "train")
+    if getattr(args, "alt_km", None) is not None:
+        alt_km = _alt_range(args.alt_km)
+    limits = frame_limits(world, cam, alt_km[1] + 2.0, "train")
     track_km = (args.per_track - 1) * args.spacing * DT_S * GROUND_SPEED_KM_S
-    limits["margin_deg"] = (footprint_margin_deg(cam, alt_hi + 2.0)
+    limits["margin_deg"] = (footprint_margin_deg(cam, alt_km[1] + 2.0)
                             + math.degrees(track_km * 1e3 / moon.RADIUS_M))
     # Training frames never touch the WAC test strip (75-105 E) nor the held-out band
-    # (150-180 E), in either world (frame_limits sets it for the real world only).
+    # (150-180 E), in any world (frame_limits sets it for the real and wac worlds only).
     limits["exclude_lon_deg"] = TRAIN_EXCLUDED_LON_DEG
-    if (alt_lo, alt_hi) != (80.0, 120.0):  # the default: the draws as before
-        limits["alt_km_range"] = (alt_lo, alt_hi)
-    specs = sample_frame_specs(args.tracks, args.seed, region="train", **limits)
+    specs = sample_frame_specs(args.tracks, args.seed, region="train", alt_km_range=alt_km,
+                               **limits)
+    if args.world == "wac":  # the mosaic's fixed lighting (the frame's sun azimuth)
+        from dataclasses import replace
+
+        from lunanet.render.wac import WAC_SUN_AZIMUTH_DEG
+
+        specs = [replace(sp, sun_azimuth_deg=WAC_SUN_AZIMUTH_DEG) for sp in specs]
     frames = _track_frames(specs, args.per_track, args.spacing)
     dets = _detectors(args.detectors, args.weights, args.trinary_params)
     obs: dict[str, list[dict]] = {d: [] for d in dets}
@@ -575,8 +643,9 @@ def run(args: argparse.Namespace) -> dict:
         "command": "python -m benchmarks.bench_noise_model " + " ".join(args.argv),
         "seed": args.seed, "world_seed": args.world_seed, "tracks": args.tracks,
         "per_track": args.per_track, "spacing_frames": args.spacing, "frames": len(frames),
-        "brightness": 1.0, "region": "train",
-        "alt_km": list(_alt_range(getattr(args, "alt_km", None))),
+        "brightness": 1.0,
+        "region": f"wac-{args.wac_region}" if args.world == "wac" else "train",
+        "alt_km": list(alt_km),
         "frame_centres": [{"lat_deg": s.lat_deg, "lon_deg": s.lon_deg, "alt_km": s.alt_km,
                            "sun_elevation_deg": s.sun_elevation_deg} for s in specs],
         "world": args.world,
@@ -645,6 +714,15 @@ def _print(result: dict) -> None:
               f"{pf.get('q_radius', float('nan')):.4f}; by radius robust "
               + ", ".join(f"{q['r_px'][0]}-{q['r_px'][1] or ''} px: {q['sigma_px_robust']:.2f}"
                           for q in p.get("by_radius_px", [])))
+    for name, a in result["detectors"].items():
+        fc = a.get("frame_common") or {}
+        if fc.get("frames"):
+            print(f"{name:8s} frame-common ground offset ({fc['frames']} frames, "
+                  f"{fc['craters_per_frame_mean']:.1f} craters): mean E/N "
+                  f"{fc['mean_en_m'][0]:.0f}/{fc['mean_en_m'][1]:.0f} m, rms "
+                  f"{fc['rms_en_m'][0]:.0f}/{fc['rms_en_m'][1]:.0f} m, independent errors "
+                  f"alone {fc['independent_sigma_m']:.0f} m: excess "
+                  f"{fc['excess_sigma_m'][0]:.0f}/{fc['excess_sigma_m'][1]:.0f} m")
     print("\ncalibration of the fitted model on its craters (2-D NIS = |e|^2 / sigma^2; a "
           "Gaussian: mean/2 = 1, median/2 = 0.69, 5 % beyond the 95 % quantile, 0.1 % beyond "
           "99.9 %)")
@@ -684,7 +762,9 @@ def package_entries(result: dict, result_path: Path | None = None) -> dict:
     offset fit, ``landmark_core``, scaled by ``landmark_scale`` to the second moment of all the
     craters, outliers included), ``diameter_sigma_frac``
     (detected over catalog radius, root sum square of bias and spread), ``radius_bias_frac``,
-    ``radius_sigma_frac`` (per frame), ``sun_bias_over_r``, ``tails`` and ``provenance``
+    ``radius_sigma_frac`` (per frame), ``sun_bias_over_r``, ``tails``, ``frame_common`` (the
+    frame-common part of the ground offsets, :func:`_frame_common`; informational) and
+    ``provenance``
     (command, frames, seed, world seed, weights SHA-256, detector fingerprint, renderer, date).
     """
     import datetime
@@ -734,6 +814,7 @@ def package_entries(result: dict, result_path: Path | None = None) -> dict:
             "sun_bias_over_r_sem": (m.get("sun_bias") or {}).get("along_over_r_sem"),
             "static_sigma_px": m["static_px"]["sigma_px_robust"],
             "tails": {k: v for k, v in m["tails"].items() if k != "gaussian"},
+            "frame_common": a.get("frame_common"),
             "provenance": {
                 "command": result["command"],
                 "result": None if result_path is None else str(result_path),
@@ -818,8 +899,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--trinary-params", default=None, help="trinary parameter set name")
     ap.add_argument("--dem-dir", default=None)
     ap.add_argument("--alt-km", default=None, help="frame altitude range LO,HI km (default "
-                    "80,120; e.g. 20,26 for the descent of issue 27)")
-    ap.add_argument("--world", choices=("real", "synthetic"), default="real")
+                    "80,120, the wac world 350; e.g. 20,26 for the descent of issue 27)")
+    ap.add_argument("--world", choices=("real", "synthetic", "wac"), default="real")
+    ap.add_argument("--wac-region", choices=("train", "val"), default="train", help="wac "
+                    "world: the WAC region the tracks start in (never the test strip)")
     ap.add_argument("--map", choices=MAP_NAMES, default=DEFAULT_MAP, help="crater map of the "
                     "real world (truth and navigation catalog); a run on lu1319381 adds its "
                     "landmark figures to the package entry measured on head-povilaitis")
