@@ -27,12 +27,18 @@ from lunanet.errors import GeometryError
 __all__ = [
     "Camera",
     "Ellipse",
+    "MAX_OFF_NADIR_DEG",
     "Pose",
+    "SurfaceView",
+    "check_off_nadir",
     "conic_to_ellipse",
     "ellipse_to_conic",
     "ellipses_from_conics",
     "nadir_attitude",
+    "nadir_in_camera",
     "nadir_pose",
+    "oblique_attitude",
+    "oblique_pose",
     "project_crater",
     "project_craters",
     "project_points",
@@ -200,6 +206,77 @@ def nadir_pose(position: np.ndarray, velocity: np.ndarray) -> Pose:
     return Pose(np.asarray(position, dtype=float), nadir_attitude(position, velocity))
 
 
+MAX_OFF_NADIR_DEG = 45.0
+"""Largest accepted tilt of the boresight from nadir, degrees (issue 27)."""
+
+
+def check_off_nadir(off_nadir_deg: float, azimuth_deg: float = 0.0) -> tuple[float, float]:
+    """Validated ``(off_nadir_deg, azimuth_deg)`` as floats; :class:`GeometryError` otherwise.
+
+    ``off_nadir_deg`` must be a number in ``[0, MAX_OFF_NADIR_DEG]``, ``azimuth_deg`` any
+    finite number (degrees, taken modulo 360).
+    """
+    vals = []
+    for name, v in (("off_nadir_deg", off_nadir_deg), ("off_nadir_azimuth_deg", azimuth_deg)):
+        if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
+            raise GeometryError(f"{name} must be a number (degrees); got {v!r}")
+        if not math.isfinite(float(v)):
+            raise GeometryError(f"{name} must be finite; got {v!r}")
+        vals.append(float(v))
+    if not 0.0 <= vals[0] <= MAX_OFF_NADIR_DEG:
+        raise GeometryError(f"off_nadir_deg must be in [0, {MAX_OFF_NADIR_DEG:g}] degrees; "
+                            f"got {vals[0]:g}")
+    return vals[0], vals[1]
+
+
+def oblique_attitude(position: np.ndarray, velocity: np.ndarray, off_nadir_deg: float = 0.0,
+                     azimuth_deg: float = 0.0) -> np.ndarray:
+    """MCMF -> camera rotation of a camera tilted ``off_nadir_deg`` away from nadir.
+
+    The nadir camera of :func:`nadir_attitude` (image x along the ground track, y = z x x) is
+    rotated about the horizontal axis ``z x d`` by ``off_nadir_deg``, where ``d`` is the
+    horizontal direction ``cos(az) x + sin(az) y`` (``az = azimuth_deg``: 0 tilts the
+    boresight forward along the track, 90 towards the image +y side). The boresight then meets
+    the ground ahead of (``az = 0``) the sub-camera point, and the image keeps no roll about
+    it. ``off_nadir_deg = 0`` returns :func:`nadir_attitude` itself, bit for bit.
+
+    Parameters
+    ----------
+    position, velocity : array_like, shape (3,)
+        MCMF position (m) and velocity (m/s).
+    off_nadir_deg : float
+        Tilt of the boresight from nadir, degrees, in ``[0, 45]``.
+    azimuth_deg : float
+        Direction of the tilt from the along-track direction towards image +y, degrees.
+    """
+    tilt, az = check_off_nadir(off_nadir_deg, azimuth_deg)
+    r0 = nadir_attitude(position, velocity)
+    if tilt == 0.0:
+        return r0
+    a, b = math.radians(tilt), math.radians(az)
+    # In the nadir camera's own axes the rotation is about k = z x d = (-sin b, cos b, 0).
+    k = np.array([-math.sin(b), math.cos(b), 0.0])
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    rot = np.eye(3) + math.sin(a) * kx + (1.0 - math.cos(a)) * (kx @ kx)  # Rodrigues
+    # New camera axes, in MCMF, are the rotated nadir axes: rows of (rot @ axes_cam)^T R0.
+    return rot.T @ r0
+
+
+def nadir_in_camera(off_nadir_deg: float = 0.0, azimuth_deg: float = 0.0) -> np.ndarray:
+    """The local vertical (down, unit) in the frame of a camera of :func:`oblique_attitude`:
+    ``(-sin a cos b, -sin a sin b, cos a)``; ``(0, 0, 1)`` for nadir."""
+    tilt, az = check_off_nadir(off_nadir_deg, azimuth_deg)
+    a, b = math.radians(tilt), math.radians(az)
+    return np.array([-math.sin(a) * math.cos(b), -math.sin(a) * math.sin(b), math.cos(a)])
+
+
+def oblique_pose(position: np.ndarray, velocity: np.ndarray, off_nadir_deg: float = 0.0,
+                 azimuth_deg: float = 0.0) -> Pose:
+    """:class:`Pose` with :func:`oblique_attitude` (``off_nadir_deg = 0``: :func:`nadir_pose`)."""
+    return Pose(np.asarray(position, dtype=float),
+                oblique_attitude(position, velocity, off_nadir_deg, azimuth_deg))
+
+
 def project_points(camera: Camera, pose: Pose, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Project MCMF points (m), shape ``(N, 3)``, to pixels.
 
@@ -342,3 +419,90 @@ def rim_points(center: np.ndarray, radius_m: float, n: int = 64) -> np.ndarray:
     east, north = _tangent_axes(c)
     t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
     return c + radius_m * (np.cos(t)[:, None] * east + np.sin(t)[:, None] * north)
+
+
+@dataclass(frozen=True, eq=False)
+class SurfaceView:
+    """What a known pose predicts about the local surface under each pixel.
+
+    For a pixel ``(x, y)`` the ray meets the sphere of radius ``radius_m`` at ``g``; the plane
+    tangent there is mapped to the image by ``H = S K R [e, n, g - p]`` (the homography of
+    :func:`project_craters`, ``S = diag(sx, sy, 1)`` the pixel scale of an image pyramid
+    level). A circle on that plane images as the conic ``H^-T C H^-1``, so an image conic
+    ``A`` seen there is, on the ground, the conic ``H^T A H``: :meth:`ground_axis_difference`
+    measures a detected ellipse's roundness on the ground rather than in the image
+    (Hartley & Zisserman, Multiple View Geometry, 2nd ed., result 2.13; Christian 2021).
+
+    Parameters
+    ----------
+    camera, pose : Camera, Pose
+        The camera and its (known or estimated) pose.
+    scale : (float, float)
+        ``(sx, sy)``: pixels of the image the view is used on per pixel of ``camera``.
+    radius_m : float
+        Radius of the sphere the rays are cast on, m (default the Moon's).
+    """
+
+    camera: Camera
+    pose: Pose
+    scale: tuple[float, float] = (1.0, 1.0)
+    radius_m: float = moon.RADIUS_M
+
+    def scaled(self, sx: float, sy: float) -> SurfaceView:
+        """The same view for an image resampled by ``(sx, sy)`` (pyramid levels)."""
+        return SurfaceView(self.camera, self.pose,
+                           (self.scale[0] * float(sx), self.scale[1] * float(sy)), self.radius_m)
+
+    def homographies(self, xy: np.ndarray) -> np.ndarray:
+        """Ground-plane -> image homographies ``(N, 3, 3)`` at pixels ``xy`` (N, 2) of the
+        scaled image; NaN where the ray misses the sphere (sky)."""
+        xy = np.atleast_2d(np.asarray(xy, dtype=float)).reshape(-1, 2)
+        sx, sy = self.scale
+        base = np.column_stack([xy[:, 0] / sx, xy[:, 1] / sy])
+        rays = self.camera.pixel_rays(base) @ self.pose.R  # camera -> MCMF
+        g, hit = moon.ray_sphere(self.pose.position, rays, self.radius_m)
+        out = np.full((len(xy), 3, 3), np.nan)
+        if not np.any(hit):
+            return out
+        gh = g[hit]
+        east, north = _tangent_axes(gh)
+        kr = np.diag([sx, sy, 1.0]) @ self.camera.K @ self.pose.R
+        h = np.empty((len(gh), 3, 3))
+        h[:, :, 0] = east @ kr.T
+        h[:, :, 1] = north @ kr.T
+        h[:, :, 2] = (gh - self.pose.position) @ kr.T
+        out[hit] = h
+        return out
+
+    def ground_axis_difference(self, ellipses: np.ndarray) -> np.ndarray:
+        """``(a - b) / a`` of image ellipses ``(N, 5)`` mapped onto the ground plane under
+        their centres (0 for the image of a circle there); NaN where the centre sees no
+        ground or the mapped conic is no ellipse."""
+        ell = np.atleast_2d(np.asarray(ellipses, dtype=float)).reshape(-1, 5)
+        out = np.full(len(ell), np.nan)
+        if len(ell) == 0:
+            return out
+        h = self.homographies(ell[:, :2])
+        ok = np.all(np.isfinite(h), axis=(1, 2))
+        if not np.any(ok):
+            return out
+        a = np.stack([ellipse_to_conic(e) for e in ell[ok]])
+        g = np.transpose(h[ok], (0, 2, 1)) @ a @ h[ok]
+        ground = ellipses_from_conics(g)
+        out[ok] = (ground[:, 2] - ground[:, 3]) / ground[:, 2]
+        return out
+
+    def predicted_axis_ratio(self, xy: np.ndarray) -> np.ndarray:
+        """``b / a`` of the image of a small circle on the ground seen at pixels ``xy``
+        (N, 2): the foreshortening the view predicts there (~cos of the emission angle for
+        a distant camera; 1 for a nadir view); NaN for sky."""
+        h = self.homographies(xy)
+        w = h[:, 2, 2]
+        # Jacobian of (s, t) -> image at the plane origin: (H[:2, :2] w - H[:2, 2] H[2, :2]) / w^2
+        jac = (h[:, :2, :2] * w[:, None, None]
+               - h[:, :2, 2][:, :, None] * h[:, 2, :2][:, None, :]) / (w * w)[:, None, None]
+        sv = np.linalg.svd(np.nan_to_num(jac), compute_uv=False)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio = sv[:, 1] / sv[:, 0]
+        ratio[~np.all(np.isfinite(h), axis=(1, 2))] = np.nan
+        return ratio

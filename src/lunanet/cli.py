@@ -92,6 +92,12 @@ AttBiasOpt = typer.Option(None, "--attitude-bias-deg", help="Star tracker bias, 
 StarTrackerOpt = typer.Option(None, "--star-tracker/--exact-attitude", help="Attitude from a "
                               "star tracker (noise 0.01 deg, bias 0.02 deg unless given) or "
                               "exact; default: the config's [attitude], else exact.")
+OffNadirOpt = typer.Option(None, "--off-nadir-deg", help="Camera tilt from nadir, deg, 0 to 45 "
+                           "(known to the navigator with the attitude); default: the "
+                           "config's [camera], else 0 (nadir).")
+OffNadirAzOpt = typer.Option(None, "--off-nadir-azimuth-deg", help="Direction of the tilt, "
+                             "deg from the along-track direction towards image +y; default: "
+                             "the config's [camera], else 0 (forward).")
 TruthNoiseOpt = typer.Option(0.75, "--truth-noise-px", help="truth detector: centre noise, px.")
 TruthFalseOpt = typer.Option(0.2, "--truth-false-fraction", help="truth detector: share of "
                              "injected false rims.")
@@ -791,6 +797,8 @@ def montecarlo_cmd(
     attitude_noise_deg: float | None = AttNoiseOpt,
     attitude_bias_deg: float | None = AttBiasOpt,
     star_tracker: bool | None = StarTrackerOpt,
+    off_nadir_deg: float | None = OffNadirOpt,
+    off_nadir_azimuth_deg: float | None = OffNadirAzOpt,
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
@@ -806,7 +814,9 @@ def montecarlo_cmd(
                          world=None if world is None else _world_kind(world), dem_dir=dem_dir,
                          map=map_name, trajectory=trajectory,
                          attitude_noise_deg=attitude_noise_deg,
-                         attitude_bias_deg=attitude_bias_deg, star_tracker=star_tracker)
+                         attitude_bias_deg=attitude_bias_deg, star_tracker=star_tracker,
+                         off_nadir_deg=off_nadir_deg,
+                         off_nadir_azimuth_deg=off_nadir_azimuth_deg)
     _montecarlo_and_report(cfg, out, workers, scheduler, json_path, quiet)
 
 
@@ -1010,6 +1020,8 @@ def navigate_cmd(
     attitude_noise_deg: float | None = AttNoiseOpt,
     attitude_bias_deg: float | None = AttBiasOpt,
     star_tracker: bool | None = StarTrackerOpt,
+    off_nadir_deg: float | None = OffNadirOpt,
+    off_nadir_azimuth_deg: float | None = OffNadirAzOpt,
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
@@ -1027,7 +1039,8 @@ def navigate_cmd(
     given = dict(init=init, detectors=(detector,), brightness=(brightness,),
                  world=None if world is None else _world_kind(world), dem_dir=dem_dir,
                  map=map_name, trajectory=trajectory, attitude_noise_deg=attitude_noise_deg,
-                 attitude_bias_deg=attitude_bias_deg, star_tracker=star_tracker)
+                 attitude_bias_deg=attitude_bias_deg, star_tracker=star_tracker,
+                 off_nadir_deg=off_nadir_deg, off_nadir_azimuth_deg=off_nadir_azimuth_deg)
     cfg = _load_scenario(config, options, frames=frames, **given)
     if frames is None and cfg.trajectory.kind != "descent":
         # an orbit's --frames default (it has always overridden the config's frames)

@@ -124,6 +124,7 @@ __all__ = [
     "position_covariance",
     "predict_craters",
     "ransac_affine",
+    "shape_difference",
 ]
 
 _BIG = 1e12
@@ -213,6 +214,14 @@ class MatchConfig:
         off too (LunaNet's correct rims are ~6 % smaller than the catalog's on median, 1 % of
         them below 0.78, and their error tail is on the small side, which the Gaussian test
         above does not bound; 0.78 chosen on training-region trajectories). In [0, 1); 0: off.
+    max_shape_difference : float
+        Shape gate of the wide gate (:func:`shape_difference`): a pair whose detected ellipse,
+        seen in the axes where the predicted (projected) ellipse is a circle, has axes
+        differing by more than this fraction is not admissible. It compares the projected
+        conic's shape (axis ratio and orientation), which the centre-and-diameter cost does not
+        see: in an oblique frame every rim is foreshortened along the tilt, and a round false
+        rim is no crater's image there. In [0, 1); 0 (default): off, the nadir matcher as it was.
+        Oblique trials turn it on (:data:`lunanet.sim.trial.OBLIQUE_SHAPE_DIFFERENCE`).
     """
 
     detection_sigma_px: float = 1.0
@@ -238,6 +247,7 @@ class MatchConfig:
     max_candidates: int = 300
     accept_chi2: float = 11.34
     min_size_ratio: float = 0.78
+    max_shape_difference: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -260,6 +270,9 @@ class MatchConfig:
                      "max_affine_distortion", "accept_chi2"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"MatchConfig.{name} must be >= 0; got {getattr(self, name)}")
+        if not 0.0 <= self.max_shape_difference < 1.0:
+            raise ConfigError(f"MatchConfig.max_shape_difference must be in [0, 1) (0: off); "
+                              f"got {self.max_shape_difference}")
         if not 0.0 <= self.min_size_ratio < 1.0:
             raise ConfigError(f"MatchConfig.min_size_ratio must be in [0, 1) (0: off); got "
                               f"{self.min_size_ratio}")
@@ -649,6 +662,39 @@ def _cost_matrix(
     return np.where(z2 <= diameter_gate**2, maha + weight * z2, _BIG)
 
 
+def _shape_matrices(ell: np.ndarray) -> np.ndarray:
+    """``(K, 2, 2)`` matrices ``M`` with ``d^T M d = 1`` on ellipses ``(K, 5)`` (``d`` from the
+    centre), scaled by ``a b`` so that only the shape is left."""
+    c, s = np.cos(ell[:, 4]), np.sin(ell[:, 4])
+    ia, ib = ell[:, 3] / ell[:, 2], ell[:, 2] / ell[:, 3]  # (ab) / a^2, (ab) / b^2
+    m = np.empty((len(ell), 2, 2))
+    m[:, 0, 0] = ia * c * c + ib * s * s
+    m[:, 1, 1] = ia * s * s + ib * c * c
+    m[:, 0, 1] = m[:, 1, 0] = (ia - ib) * c * s
+    return m
+
+
+def shape_difference(detections: np.ndarray, expected: np.ndarray) -> np.ndarray:
+    """Axis difference ``1 - b'/a'`` of each detection in the axes where each expected ellipse
+    is a circle: ``(N, M)`` for ellipses ``(N, 5)`` and ``(M, 5)`` (px, rad).
+
+    With ``M_d``, ``M_e`` the shape matrices (:func:`_shape_matrices`), the detection seen
+    through the map that makes the expected ellipse a unit circle has the squared inverse axes
+    of the eigenvalues of ``M_e^-1 M_d``, so ``b'/a' = sqrt(l_min / l_max)``. 0 when the two
+    have the same axis ratio and orientation, whatever their sizes and centres; for a circle
+    expected it is the detection's own ``(a - b) / a``.
+    """
+    det = np.asarray(detections, dtype=float).reshape(-1, 5)
+    exp = np.asarray(expected, dtype=float).reshape(-1, 5)
+    md, me = _shape_matrices(det), _shape_matrices(exp)
+    n = np.einsum("mij,njk->nmik", _inv2(me), md)  # (N, M, 2, 2): M_e^-1 M_d
+    tr = n[..., 0, 0] + n[..., 1, 1]
+    dt = n[..., 0, 0] * n[..., 1, 1] - n[..., 0, 1] * n[..., 1, 0]
+    disc = np.sqrt(np.maximum(0.25 * tr * tr - dt, 0.0))
+    lmax, lmin = 0.5 * tr + disc, np.maximum(0.5 * tr - disc, 0.0)
+    return 1.0 - np.sqrt(lmin / lmax)
+
+
 def _gated_assignment(cost: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray]:
     """Optimal one-to-one assignment where each row may stay unmatched at cost ``gate``.
 
@@ -988,6 +1034,8 @@ def _gate_candidates(
                            cfg.diameter_weight, cfg.diameter_gate_sigma)
     if cfg.ignore_outside_image:
         c_prior[_outside_image(det, camera)] = _BIG
+    if cfg.max_shape_difference > 0 and c_prior.size:
+        c_prior[shape_difference(det, pred.ellipses) > cfg.max_shape_difference] = _BIG
     det_i, exp_j = np.nonzero(c_prior < cfg.gate_chi2)
     n_admissible = len(det_i)
     if n_admissible > cfg.max_candidates:

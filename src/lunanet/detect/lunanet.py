@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 import torch
 
-from lunanet.camera import Ellipse
+from lunanet.camera import Ellipse, SurfaceView
 from lunanet.detect.base import normalize_image
 from lunanet.detect.postprocess import (
     PostprocessConfig,
@@ -346,6 +346,7 @@ class LunaNetDetector:
 
     name = "lunanet"
     uses_sun = False
+    uses_view = True
 
     def __init__(
         self,
@@ -528,22 +529,26 @@ class LunaNetDetector:
             out[y0 + ky0:y0 + ky1, x0 + kx0:x0 + kx1] = p[ky0:ky1, kx0:kx1]
         return out
 
-    def detect(self, image: np.ndarray, *,
-               sun_azimuth_image_rad: float | None = None) -> list[Ellipse]:
+    def detect(self, image: np.ndarray, *, sun_azimuth_image_rad: float | None = None,
+               view: SurfaceView | None = None) -> list[Ellipse]:
         """Crater rims in a grayscale image, as ellipses in pixels (x right, y down).
 
         ``sun_azimuth_image_rad`` is accepted (the detector protocol) and ignored: the network
         finds rims under any sun. Raises :class:`~lunanet.errors.ImageError` for anything but
-        a 2-D uint8, uint16 or float-in-[0, 1] image of at least 16x16 px.
+        a 2-D uint8, uint16 or float-in-[0, 1] image of at least 16x16 px. ``view``: the
+        frame's known pose (:class:`lunanet.camera.SurfaceView` of the input's pixels), for
+        the foreshortening-aware ellipse limit of an oblique frame
+        (:func:`~lunanet.detect.postprocess.probability_to_ellipses`); None: the paper's rule.
         """
         if self.scales == SINGLE_SCALE:
-            return probability_to_ellipses(self.probability(image), self.postprocess)
+            return probability_to_ellipses(self.probability(image), self.postprocess, view=view)
         cfg = self.postprocess
-        return merge_scales(self.detect_levels(image), max_radius_px=self.scale_max_radius_px,
+        return merge_scales(self.detect_levels(image, view=view), max_radius_px=self.scale_max_radius_px,
                             center_px=cfg.merge_center_px, center_frac=cfg.merge_center_frac,
                             radius_frac=cfg.merge_radius_frac)
 
-    def detect_levels(self, image: np.ndarray) -> list[tuple[float, np.ndarray]]:
+    def detect_levels(self, image: np.ndarray, *, view: SurfaceView | None = None
+                      ) -> list[tuple[float, np.ndarray]]:
         """The detections of every pyramid level, before they are merged.
 
         Returns
@@ -568,7 +573,8 @@ class LunaNetDetector:
                 interp = cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR
                 level = cv2.resize(img, (nw, nh), interpolation=interp)
                 sx, sy = nw / w, nh / h
-            found = probability_to_ellipses(self._probability(level), self.postprocess)
+            lv = None if view is None else view.scaled(sx, sy)
+            found = probability_to_ellipses(self._probability(level), self.postprocess, view=lv)
             out.append((s, rescale_ellipses(found, sx, sy)))
         return out
 

@@ -67,10 +67,10 @@ from dataclasses import asdict, dataclass, replace
 import cv2
 import numpy as np
 
-from lunanet.camera import Ellipse
+from lunanet.camera import Ellipse, SurfaceView
 from lunanet.errors import ConfigError, ImageError
 
-__all__ = ["PostprocessConfig", "fit_ellipse", "fit_ellipses_batched", "merge_duplicates",
+__all__ = ["PostprocessConfig", "axis_difference", "fit_ellipse", "fit_ellipses_batched", "merge_duplicates",
            "merge_scales", "probability_to_ellipses", "rescale_ellipses"]
 
 _THINNING = ("skeleton", "erode", "none")
@@ -576,7 +576,8 @@ def _cast(prob: np.ndarray, labels: np.ndarray, ids: np.ndarray, threshold: floa
 
 def _floor_ellipses(prob: np.ndarray, threshold: float, cfg: PostprocessConfig,
                     close_px: int = 0,
-                    known: list[Ellipse] = ()) -> tuple[list[Ellipse], list[float]]:
+                    known: list[Ellipse] = (),
+                    view: SurfaceView | None = None) -> tuple[list[Ellipse], list[float]]:
     """Ellipses traced outward from the floors at one threshold, with their ray counts.
 
     With ``close_px`` the rim map is dilated by a disc of that radius before the floors are
@@ -604,7 +605,7 @@ def _floor_ellipses(prob: np.ndarray, threshold: float, cfg: PostprocessConfig,
     for g in (small, ~small):
         if g.any():
             pts[g], valid[g] = _cast(prob, labels, ids[g], threshold, centre[g], r_out[g], cfg)
-    return _accepted(*_fit_rays(pts, valid, cfg), cfg)
+    return _accepted(*_fit_rays(pts, valid, cfg), cfg, view)
 
 
 def _arc_circles(thin: np.ndarray, min_radius_px: float, min_length_px: int,
@@ -689,8 +690,8 @@ def _ring_points(prob: np.ndarray, threshold: float, circles: np.ndarray,
                            circles[:, :2], ca, sa)
 
 
-def _arc_ellipses(prob: np.ndarray, thin: np.ndarray,
-                  cfg: PostprocessConfig) -> tuple[list[Ellipse], list[float]]:
+def _arc_ellipses(prob: np.ndarray, thin: np.ndarray, cfg: PostprocessConfig,
+                  view: SurfaceView | None = None) -> tuple[list[Ellipse], list[float]]:
     """Large craters with broken rims: circles through skeleton arcs, refined on the map."""
     circles = _arc_circles(thin, cfg.arc_min_radius_px, cfg.arc_min_length_px,
                            cfg.arc_max_candidates)
@@ -703,7 +704,7 @@ def _arc_ellipses(prob: np.ndarray, thin: np.ndarray,
         if len(ell) == 0:
             return [], []
         circles = np.column_stack([ell[:, :2], np.sqrt(ell[:, 2] * ell[:, 3])])
-    return _accepted(ell, residual, n_valid, cfg)
+    return _accepted(ell, residual, n_valid, cfg, view)
 
 
 def _fit_rays(pts: np.ndarray, valid: np.ndarray,
@@ -720,21 +721,40 @@ def _fit_rays(pts: np.ndarray, valid: np.ndarray,
 
 
 def _accepted(ell: np.ndarray, residual: np.ndarray, n_valid: np.ndarray,
-              cfg: PostprocessConfig) -> tuple[list[Ellipse], list[float]]:
+              cfg: PostprocessConfig,
+              view: SurfaceView | None = None) -> tuple[list[Ellipse], list[float]]:
     """The fits that pass :func:`_passes`, with their ray counts as merge weights."""
     found: list[Ellipse] = []
     weights: list[float] = []
     for row, res, nv in zip(ell, residual, n_valid, strict=True):
         e = Ellipse.from_array(row)
-        if _passes(e, float(res), cfg):
+        if _passes(e, float(res), cfg, view):
             found.append(e)
             weights.append(float(nv))
     return found, weights
 
 
-def _passes(ell: Ellipse, residual: float, cfg: PostprocessConfig) -> bool:
+def axis_difference(ell: Ellipse, view: SurfaceView | None = None) -> float:
+    """The axis difference :func:`_passes` limits: ``(a - b) / a`` in the image without a
+    view (the paper's rule), else that of the ellipse mapped onto the ground plane under its
+    centre (:meth:`lunanet.camera.SurfaceView.ground_axis_difference`: 0 for the image of a
+    circle there, however oblique); the image's where the centre sees no ground."""
+    if view is not None:
+        d = float(view.ground_axis_difference(ell.as_array()[None])[0])
+        if np.isfinite(d):
+            return d
+    return (ell.a - ell.b) / ell.a
+
+
+def _passes(ell: Ellipse, residual: float, cfg: PostprocessConfig,
+            view: SurfaceView | None = None) -> bool:
     """The residual, eccentricity and size tests every candidate ellipse must pass."""
-    if residual > cfg.max_residual_px or (ell.a - ell.b) / ell.a > cfg.max_axis_difference:
+    if residual > cfg.max_residual_px:
+        return False
+    if view is None:  # the paper's rule, exactly as before views existed
+        if (ell.a - ell.b) / ell.a > cfg.max_axis_difference:
+            return False
+    elif axis_difference(ell, view) > cfg.max_axis_difference:
         return False
     r = ell.radius
     return r >= cfg.min_radius_px and (cfg.max_radius_px is None or r <= cfg.max_radius_px)
@@ -768,7 +788,8 @@ def _thin(binary: np.ndarray, cfg: PostprocessConfig) -> np.ndarray:
 
 
 def probability_to_ellipses(
-    prob: np.ndarray, config: PostprocessConfig | None = None
+    prob: np.ndarray, config: PostprocessConfig | None = None, *,
+    view: SurfaceView | None = None,
 ) -> list[Ellipse]:
     """Crater ellipses in a rim-probability map.
 
@@ -778,6 +799,12 @@ def probability_to_ellipses(
         Rim probability per pixel, float in [0, 1].
     config : PostprocessConfig, optional
         Thresholds and sizes (defaults: the paper's values).
+    view : lunanet.camera.SurfaceView, optional
+        The frame's known pose (star tracker, filter prior), for the pixel grid of ``prob``.
+        Given, the ``max_axis_difference`` limit applies to each ellipse's shape on the
+        ground under it (:func:`axis_difference`) rather than in the image, so the
+        foreshortened rims of an oblique frame are kept while ellipses that no circle on the
+        ground makes there still go. ``None`` (default): the paper's image rule, bit for bit.
 
     Returns
     -------
@@ -803,13 +830,13 @@ def probability_to_ellipses(
         passes = [(thr, 0) for thr in (cfg.threshold, *extra)]
         passes += [(cfg.threshold, int(c)) for c in cfg.hole_close_px]
         for thr, close in passes:
-            f, w = _floor_ellipses(p, thr, cfg, close, floor_found)
+            f, w = _floor_ellipses(p, thr, cfg, close, floor_found, view)
             floor_found += f
             floor_weights += w
         if cfg.arc_fit:  # after the floors: where both trace a rim, the floor fit is finer
             skel = thin if cfg.thinning == "skeleton" else _thin(
                 binary, replace(cfg, thinning="skeleton"))
-            f, w = _arc_ellipses(p, skel, cfg)
+            f, w = _arc_ellipses(p, skel, cfg, view)
             floor_found += f
             floor_weights += w
     contours, _ = cv2.findContours(thin, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
@@ -826,7 +853,7 @@ def probability_to_ellipses(
     weights: list[float] = []
     for cnt in contours:
         fit = fit_ellipse(cnt.reshape(-1, 2))
-        if fit is None or not _passes(*fit, cfg):
+        if fit is None or not _passes(*fit, cfg, view):
             continue
         found.append(fit[0])
         weights.append(float(len(cnt)))

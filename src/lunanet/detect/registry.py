@@ -34,7 +34,7 @@ if TYPE_CHECKING:  # pragma: no cover - annotations only: importing the registry
 
 __all__ = ["DETECTOR_NAMES", "MEASURED_NOISE_FILE", "detector_fingerprint",
            "detector_inputs_mtime", "get_detector", "measured_noise", "reads_truth",
-           "run_detector", "uses_sun"]
+           "run_detector", "uses_sun", "uses_view"]
 
 # name -> (module, class): the factory of each detector, imported when first built.
 _FACTORIES: dict[str, tuple[str, str]] = {
@@ -218,6 +218,12 @@ def uses_sun(detector: Any) -> bool:
     return bool(getattr(detector, "uses_sun", False))
 
 
+def uses_view(detector: Any) -> bool:
+    """Whether a detector takes the frame's known pose (``uses_view``: a
+    :class:`lunanet.camera.SurfaceView` for its foreshortening-aware ellipse limit)."""
+    return bool(getattr(detector, "uses_view", False))
+
+
 def reads_truth(detector: Any) -> bool:
     """Whether a detector makes its detections from the frame's true rims (``reads_truth``)."""
     return bool(getattr(detector, "reads_truth", False))
@@ -231,6 +237,7 @@ def run_detector(
     truth_ellipses: Any = None,
     image_shape: tuple[int, int] | None = None,
     seed: int = 0,
+    view: Any = None,
 ) -> tuple[list[Ellipse], np.ndarray | None]:
     """One frame's detections, whatever the detector.
 
@@ -249,6 +256,9 @@ def run_detector(
         ``(height, width)`` of the frame for a truth reader (default: ``image.shape``).
     seed : int
         The frame's seed for a truth reader's noise.
+    view : lunanet.camera.SurfaceView, optional
+        The frame's known pose, passed to detectors that use it (:func:`uses_view`; the
+        foreshortening-aware ellipse limit of oblique frames); None: nothing is passed.
 
     Returns
     -------
@@ -274,7 +284,9 @@ def run_detector(
         return detector.detect_truth(truth_ellipses, seed=seed, width=w, height=h)
     if image is None:
         raise ConfigError(f"detector {getattr(detector, 'name', detector)!r} needs an image")
+    kw: dict[str, Any] = {}
     if sun_azimuth_image_rad is not None and uses_sun(detector):
-        return list(detector.detect(image, sun_azimuth_image_rad=float(sun_azimuth_image_rad))), \
-            None
-    return list(detector.detect(image)), None
+        kw["sun_azimuth_image_rad"] = float(sun_azimuth_image_rad)
+    if view is not None and uses_view(detector):
+        kw["view"] = view
+    return list(detector.detect(image, **kw)), None

@@ -517,17 +517,39 @@ def _resolve_index(catalog: CraterCatalog | None, index: CatalogIndex | None) ->
 # ---------------------------------------------------------------------------- geometry core
 
 
-def _backproject(camera: Camera, xy: np.ndarray, altitude_m: float) -> tuple[np.ndarray,
-                                                                            np.ndarray]:
-    """Ground points (camera frame, km) of pixels seen by a nadir camera at ``altitude_m``
-    above the sphere, and whether each ray meets it."""
+def _backproject(camera: Camera, xy: np.ndarray, altitude_m: float,
+                 nadir_cam: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Ground points (camera frame, km) of pixels seen by a camera at ``altitude_m`` above the
+    sphere whose local vertical (down, unit, camera frame) is ``nadir_cam`` (None: the
+    boresight, a nadir camera), and whether each ray meets it.
+
+    The sphere's centre is at ``rho n`` from the camera (``rho = R + altitude``, ``n`` the
+    nadir direction), so a ray ``t d`` meets it at ``t = b - sqrt(b^2 - (rho^2 - R^2))``,
+    ``b = rho d . n``."""
     rays = camera.pixel_rays(xy)
     rho = moon.RADIUS_M + altitude_m
-    b = rays[:, 2] * rho
+    b = (rays[:, 2] if nadir_cam is None else rays @ nadir_cam) * rho
     disc = b * b - (rho * rho - moon.RADIUS_M**2)
     hit = disc > 0
     t = b - np.sqrt(np.maximum(disc, 0.0))
     return rays * (t / 1e3)[:, None], hit & (t > 0)
+
+
+def _check_nadir_cam(nadir_cam: Any) -> np.ndarray | None:
+    """``nadir_cam`` as a unit 3-vector with a positive boresight component, or None."""
+    if nadir_cam is None:
+        return None
+    try:
+        n = np.asarray(nadir_cam, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        n = np.full(1, np.nan)
+    if n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) == 0:
+        raise GeometryError(f"nadir_cam must be a finite, non-zero 3-vector; got {nadir_cam!r}")
+    n = n / np.linalg.norm(n)
+    if n[2] <= 0:
+        raise GeometryError("nadir_cam must point into the image hemisphere (z > 0): the camera "
+                            f"must see the ground under it; got {nadir_cam!r}")
+    return n
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -1063,6 +1085,7 @@ def identify_craters(
     prior_position_m: Any = None,
     prior_sigma_m: Any = None,
     config: IdentifyConfig | None = None,
+    nadir_cam: Any = None,
 ) -> Identification:
     """Identify detected craters against the whole catalog, with no pose prior.
 
@@ -1093,6 +1116,11 @@ def identify_craters(
         covariance in m^2): votes farther than 4 sigma plus the vote radius are ignored and the
         refinement weighs it. Both or neither.
     config : IdentifyConfig, optional
+    nadir_cam : array_like, shape (3,), optional
+        The local vertical (downward, unit) in the camera frame, for a camera that points off
+        nadir by a known law (``[camera] off_nadir_deg``: e.g. ``(-sin a cos b, -sin a sin b,
+        cos a)`` for :func:`lunanet.camera.oblique_attitude`): the detections are cast onto
+        the sphere along it. ``None``: the boresight (a nadir camera), as before.
 
     Returns
     -------
@@ -1119,7 +1147,7 @@ def identify_craters(
         catalog, rows = band_catalog(catalog, camera.focal_px, alt)
     ident = _identify_craters(detections, camera, altitude_m=altitude_m, attitude=attitude,
                               catalog=catalog, index=index, prior_position_m=prior_position_m,
-                              prior_sigma_m=prior_sigma_m, config=config)
+                              prior_sigma_m=prior_sigma_m, config=config, nadir_cam=nadir_cam)
     if rows is None:
         return ident
     # The band's ids are its rows: name the craters by the full catalog's ids.
@@ -1141,6 +1169,7 @@ def _identify_craters(
     prior_position_m: Any = None,
     prior_sigma_m: Any = None,
     config: IdentifyConfig | None = None,
+    nadir_cam: Any = None,
 ) -> Identification:
     """:func:`identify_craters` on the given catalog or index as they are."""
     t0 = time.perf_counter()
@@ -1167,7 +1196,8 @@ def _identify_craters(
     inside = ((det[:, 0] >= -0.5) & (det[:, 0] <= camera.width - 0.5)
               & (det[:, 1] >= -0.5) & (det[:, 1] <= camera.height - 0.5))
     usable = inside & (radius >= cfg.min_radius_px)
-    g, hit = _backproject(camera, det[:, :2], h)
+    down = _check_nadir_cam(nadir_cam)
+    g, hit = _backproject(camera, det[:, :2], h, down)
     usable &= hit
     n_use = int(usable.sum())
     stats["usable_detections"] = n_use

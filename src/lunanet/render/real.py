@@ -530,6 +530,27 @@ def _geometry(pose: Pose, camera: Camera, sun: Sun | None, dem) -> _Geometry:
     probe = np.concatenate([np.stack([bx, by], -1), np.stack([gx.ravel(), gy.ravel()], -1)])
     pr = camera.pixel_rays(probe) @ pose.R
     pts, phit = moon.ray_sphere(origin, pr, r_m)
+    if not np.all(phit):
+        # Probes past the limb of the sphere R (oblique frames): the ground at the limb in
+        # their direction joins the patch, which then holds all the ground the frame can see
+        # up to the highest terrain (nadir: every probe hits R, nothing changes).
+        # A missing probe's closest approach to the centre is the limb in its direction.
+        lim_r = np.linalg.norm(pts, axis=-1)
+        limb = ~phit & (lim_r < r_m + _RELIEF_M)
+        # Near the limb a ray meets lower ground farther away: the probes' hits on the spheres
+        # of the highest and the lowest terrain join the patch too.
+        beyond = []
+        for r_s in (r_m + _RELIEF_M, r_m - _RELIEF_M):
+            q, q_hit = moon.ray_sphere(origin, pr, r_s)
+            beyond.append(q[q_hit] * (r_m / r_s))
+        # ... and, for the probes that graze or miss the lowest sphere, their tangent points.
+        tang = q[~q_hit]
+        beyond.append(tang * (r_m / np.linalg.norm(tang, axis=-1, keepdims=True)))
+        beyond = np.concatenate(beyond)
+        pts[limb] = pts[limb] * (r_m / lim_r[limb, None])
+        phit = phit | limb
+    else:
+        beyond = np.empty((0, 3))
     inner = phit[len(bx):]
     if not np.any(inner):
         raise GeometryError("the camera does not see the Moon: no pixel ray meets the surface")
@@ -551,7 +572,7 @@ def _geometry(pose: Pose, camera: Camera, sun: Sun | None, dem) -> _Geometry:
         return ((grid.lat_max_deg - la) / (grid.dlat_deg * f_lev) - 0.5,
                 (lo_u - grid.lon_min_deg) / (grid.dlon_deg * f_lev) - 0.5)
 
-    rows, cols = patch_rc(pts[phit])
+    rows, cols = patch_rc(np.concatenate([pts[phit], beyond]))
     patch = pyr.patch(
         level, int(np.floor(rows.min())) - 2, int(np.ceil(rows.max())) + 2,
         int(np.floor(cols.min())) - 2, int(np.ceil(cols.max())) + 2, lon_ref,
@@ -685,9 +706,10 @@ def _intersect(geo: _Geometry, pose: Pose, camera: Camera, h_surf: np.ndarray):
         ss = np.sqrt(np.maximum(disc + disc0, f32(0.0)))
         t = t0 - disc / (s0 + ss)
         nz = t * d2 - hp * o2
-        rz = fx / nz
-        mx = (t * d0 - hp * o0) * rz + cx
-        my = (t * d1 - hp * o1) * rz + cy
+        with np.errstate(invalid="ignore", divide="ignore"):  # sky pixels of oblique frames
+            rz = fx / nz
+            mx = (t * d0 - hp * o0) * rz + cx
+            my = (t * d1 - hp * o1) * rz + cy
         mx[miss] = _OFF
         my[miss] = _OFF
         return cv2.remap(hs, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE), \

@@ -543,6 +543,12 @@ def compose_craters(h, imm, craters: TrueCraters, camera, pose, xs, ys, tex=None
         by0 = np.floor(reach_ell[:, 1] - ea - y_first) - 1
         by1 = np.ceil(reach_ell[:, 1] + ea - y_first) + 2
         onscreen = ~finite | ((bx1 > 0) & (by1 > 0) & (bx0 < wx) & (by0 < hx))
+    if not np.all(finite):
+        # A reach that images as no ellipse crosses the camera's focal plane: stamped on the
+        # whole frame, unless all of it is behind that plane (an oblique frame's craters
+        # behind the camera; never the case in a nadir frame, whose ground is all in front).
+        depth = (craters.center_m - pose.position) @ pose.R[2]
+        onscreen &= finite | (depth + rad * REACH > 0)
     use = ok & onscreen
     cls = np.searchsorted(ascending, ea + 1.0, side="left")  # len(ascending): one by one
     single = np.nonzero(use & (cls == len(ascending)))[0]

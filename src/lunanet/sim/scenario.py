@@ -200,9 +200,17 @@ class AttitudeConfig(_Model):
 
 
 class CameraConfig(_Model):
+    """The camera (``[camera]``). ``off_nadir_deg`` (0 to 45, default 0: nadir) tilts the
+    boresight from nadir towards ``off_nadir_azimuth_deg`` (degrees from the along-track
+    direction towards image +y; :func:`lunanet.camera.oblique_attitude`); the tilt is known
+    to the navigator (it comes with the attitude). At their defaults the two are left out of
+    the saved TOML and of the digest (runs made before them keep theirs)."""
+
     width: int = Field(256, ge=16, le=8192)
     height: int = Field(256, ge=16, le=8192)
     fov_deg: float = _finite(70.0, gt=0.0, lt=179.0)
+    off_nadir_deg: float = _finite(0.0, ge=0.0, le=45.0)
+    off_nadir_azimuth_deg: float = _finite(0.0, ge=-360.0, le=360.0)
 
 
 class SunConfig(_Model):
@@ -506,6 +514,7 @@ class MatchSection(_Model):
     max_candidates: int = Field(300, ge=1, strict=True)
     accept_chi2: float = _finite(default=11.34, ge=0.0)
     min_size_ratio: float = _finite(default=0.78, ge=0.0, lt=1.0)
+    max_shape_difference: float = _finite(default=0.0, ge=0.0, lt=1.0)
 
     @model_validator(mode="after")
     def _valid_match_config(self) -> MatchSection:
@@ -806,6 +815,9 @@ class ScenarioConfig(_Model):
                               ("attitude", AttitudeConfig())):
             if getattr(self, name) == default:
                 del data[name]
+        for key in ("off_nadir_deg", "off_nadir_azimuth_deg"):  # nadir: as before the tilt
+            if data["camera"].get(key) == 0.0:
+                del data["camera"][key]
         return data
 
     def to_toml(self) -> str:
@@ -861,7 +873,8 @@ def load_config(path: str | Path | None = None, *, missing_world_kind: str | Non
     ``world="real" | "synthetic"`` (the world kind, kept with the file's other ``[world]``
     settings), ``dem_dir`` (the real world's DEM folder), ``trajectory="orbit" | "descent"``
     (the ``[trajectory]`` kind, kept with the file's other settings), ``attitude_noise_deg``,
-    ``attitude_bias_deg`` (either turns ``[attitude] star_tracker`` on) and ``star_tracker``.
+    ``attitude_bias_deg`` (either turns ``[attitude] star_tracker`` on) and ``star_tracker``,
+    ``off_nadir_deg`` and ``off_nadir_azimuth_deg`` (``[camera]``, kept with its other settings).
     ``missing_world_kind`` is the world kind of a file that names none (``"synthetic"`` for
     run folders written before the world switch); ``None``: the default, ``"real"``.
     Relative ``[world] dem_dir`` and ``[map] data_dir`` in the file are read against the
@@ -923,6 +936,13 @@ def load_config(path: str | Path | None = None, *, missing_world_kind: str | Non
         section = {**section, **{k: v for k, v in att.items() if v is not None},
                    "star_tracker": True if star is None else bool(star)}
         data["attitude"] = section
+    tilt = {k: overrides.pop(k, None) for k in ("off_nadir_deg", "off_nadir_azimuth_deg")}
+    if any(v is not None for v in tilt.values()):
+        section = data.get("camera", {})
+        if not isinstance(section, dict):
+            raise ConfigError(f"camera must be a table (width, height, fov_deg, off_nadir_deg, "
+                              f"off_nadir_azimuth_deg); got {section!r}")
+        data["camera"] = {**section, **{k: v for k, v in tilt.items() if v is not None}}
     if kind is not None:
         if not isinstance(kind, str) or kind.strip().lower() not in WORLD_KINDS:
             raise ConfigError(f"unknown world {kind!r}; accepted: {', '.join(WORLD_KINDS)}")

@@ -66,7 +66,7 @@ from functools import lru_cache
 import numpy as np
 
 from lunanet import moon
-from lunanet.camera import Camera, nadir_pose
+from lunanet.camera import Camera, Pose, SurfaceView, nadir_in_camera, oblique_pose
 from lunanet.catalog import CraterCatalog, load_map
 from lunanet.catalog.catalog import catalog_on_dem
 from lunanet.coverage import footprint_margin_deg, trajectory_coverage, world_info
@@ -101,6 +101,12 @@ _ORBIT, _SUN, _IMU, _INIT, _RENDER, _TRUTH_DET, _MATCH = range(7)
 # star tracker's attitude errors.
 _LOST_ALT = 8
 _ATTITUDE = 9
+
+OBLIQUE_SHAPE_DIFFERENCE = 0.25
+"""``[match] max_shape_difference`` of an oblique trial (``[camera] off_nadir_deg > 0``) that
+sets none: detected and projected conics must agree in shape to within this axis difference
+(:func:`lunanet.match.shape_difference`; the detector keeps rims within 0.15 of a ground
+circle, plus the shape error of small fits)."""
 
 
 @lru_cache(maxsize=4)
@@ -274,8 +280,9 @@ class TrajectorySetup:
             self._setup_descent()
         else:
             self._setup_orbit()
-        self.poses = [
-            nadir_pose(p, v)
+        tilt = (c.camera.off_nadir_deg, c.camera.off_nadir_azimuth_deg)
+        self.poses = [  # nadir (off_nadir_deg = 0): nadir_pose exactly
+            oblique_pose(p, v, *tilt)
             for p, v in zip(self.trajectory.position, self.trajectory.velocity, strict=True)
         ]
         self.attitude_errors = None
@@ -436,6 +443,9 @@ class TrajectorySetup:
         if att.star_tracker and (att.estimate or not tuned):
             cfg = replace(cfg, ekf=replace(cfg.ekf, attitude_noise_sigma_rad=att.noise_rad,
                                            attitude_bias_sigma_rad=att.bias_rad))
+        if self.config.camera.off_nadir_deg > 0 and cfg.match.max_shape_difference == 0:
+            cfg = replace(cfg, match=replace(cfg.match,
+                                             max_shape_difference=OBLIQUE_SHAPE_DIFFERENCE))
         rp = self.recovery_params()
         return cfg if rp is None else replace(cfg, recovery=rp)
 
@@ -629,7 +639,9 @@ def run_trajectory_group(
         dets = {d: make_detector(d) for d in detectors}
         sun_bias = {d: config.filter.noise_figures(d, setup.world_kind, config.match)
                     .sun_bias_over_r for d in detectors}
-        identifier = _Identifier(cat)
+        tilt = config.camera.off_nadir_deg
+        identifier = _Identifier(cat, None if tilt <= 0 else nadir_in_camera(
+            tilt, config.camera.off_nadir_azimuth_deg))
         navs, recs = {}, {}
         for d, b in pairs:
             navs[d, b] = Navigator(
@@ -682,6 +694,7 @@ def run_trajectory_group(
                     image = corrupt_image(image, image_fault)
                 for d in detectors:
                     t0 = time.perf_counter()
+                    view = _frame_view(setup, navs[d, b], cam, pose, attitude)
                     # A truth reader knows each detection's origin: exact identities (origin
                     # None for image detectors: identities by the detector-metric rule).
                     if image_fault and reads_truth(dets[d]):
@@ -690,7 +703,7 @@ def run_trajectory_group(
                         found, origin = run_detector(
                             dets[d], image, sun_azimuth_image_rad=rad.sun_azimuth_image_rad,
                             truth_ellipses=frame_truth.truth_ellipses, image_shape=shape,
-                            seed=truth_seed,
+                            seed=truth_seed, view=view,
                         )
                         # the detector's measured sun-ward centre bias (issue 15)
                         found = remove_sun_bias(found, sun_bias[d], rad.sun_azimuth_image_rad)
@@ -719,13 +732,29 @@ def run_trajectory_group(
         return [recs[p].result() for p in pairs]
 
 
+def _frame_view(setup: TrajectorySetup, nav: Navigator, camera: Camera, pose: Pose,
+                attitude: np.ndarray) -> SurfaceView | None:
+    """The detector's view of an oblique frame: the attitude the navigator is told, at the
+    filter's position estimate (the true position before the filter starts, e.g. lost in
+    space: the pointing law keeps the tilt from the local vertical known). None for nadir
+    trials: their detections stay those of the image rule, bit for bit."""
+    if setup.config.camera.off_nadir_deg <= 0:
+        return None
+    pos = pose.position if nav.ekf is None else nav.ekf.position
+    try:
+        return SurfaceView(camera, Pose(pos, attitude))
+    except GeometryError:  # an estimate inside the Moon: no view, the image rule
+        return None
+
+
 class _Identifier:
     """The lost-in-space identifier of a trial's navigators
     (:func:`lunanet.identify.identify_craters` on ``catalog``), imported when first called:
     trials that never identify do not load it."""
 
-    def __init__(self, catalog: CraterCatalog) -> None:
+    def __init__(self, catalog: CraterCatalog, nadir_cam: np.ndarray | None = None) -> None:
         self.catalog = catalog
+        self.nadir_cam = nadir_cam  # an oblique camera's local vertical (the pointing law)
         self._fn = None
         self._config = None
 
@@ -737,8 +766,9 @@ class _Identifier:
             # Keep the 3-crater pose hypotheses for the navigator's multi-frame acquisition
             # (RecoveryParams.acquire_multi_frame); the single-frame decision is unchanged.
             self._config = IdentifyConfig(keep_hypotheses_min_verified=3)
+        kw = {} if self.nadir_cam is None else {"nadir_cam": self.nadir_cam}
         return self._fn(detections, camera, altitude_m=altitude_m, attitude=attitude,
-                        catalog=self.catalog, config=self._config)
+                        catalog=self.catalog, config=self._config, **kw)
 
 
 def trial_world_info(config: ScenarioConfig) -> dict:
