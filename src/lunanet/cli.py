@@ -1063,7 +1063,8 @@ def navigate_cmd(
     if "trajectory" in result.meta:
         summary.update(_descent_figures(result))
         payload.update(_descent_figures(result))
-    for key in ("trajectory", "attitude"):  # a descent; a star tracker's assumed/true errors
+    for key in ("trajectory", "attitude", "camera"):  # a descent; a star tracker's assumed/true
+        # errors; an oblique camera's tilt
         if key in result.meta:
             payload[key] = result.meta[key]
     if "nav_events" in result.meta:

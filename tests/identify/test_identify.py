@@ -192,3 +192,33 @@ def test_a_dense_map_is_identified_on_its_altitude_band(small_catalog, tmp_path,
     assert got and all(truth[k] == v for k, v in got.items())
     assert ident.stats["band_craters"] == len(band)
     assert np.linalg.norm(ident.position_m - pose.position) < 500.0
+
+
+@pytest.mark.parametrize("tilt", [30.0, 45.0])
+@pytest.mark.parametrize("place", [(0.0, 34.0, 0.3), (7.5, 41.0, -1.2)])
+def test_lost_in_space_with_a_known_oblique_attitude(small_catalog, small_index, tilt, place):
+    # Issue 27: the star tracker gives the attitude of a camera tilted 30-45 deg off nadir, and
+    # the pointing law the local vertical in the camera frame (nadir_cam): the detections are
+    # cast onto the sphere along it, and the position comes out.
+    base = nadir_pose_at(*place[:2], 100e3, place[2])
+    pose = cm.Pose(base.position, cm.oblique_attitude(base.position, base.R[0], tilt, 30.0))
+    det, ids = frame_detections(small_catalog, CAMERA, pose, seed=1)
+    down = cm.nadir_in_camera(tilt, 30.0)
+    np.testing.assert_allclose(pose.R @ (-pose.position / np.linalg.norm(pose.position)), down,
+                               atol=1e-12)
+    ident = identify_craters(det, CAMERA, altitude_m=100e3, attitude=pose.R, index=small_index,
+                             nadir_cam=down)
+    assert not ident.refused, ident.reason
+    assert np.linalg.norm(ident.position_m - pose.position) < 500.0
+    truth = dict(enumerate(ids.tolist()))
+    got = [(int(q), int(c)) for q, c in zip(ident.detection_indices, ident.catalog_ids,
+                                            strict=True)]
+    assert got and all(truth[q] == c for q, c in got)
+
+
+def test_nadir_cam_is_checked(small_index) -> None:
+    det = np.array([[100.0, 100.0, 10.0, 9.0, 0.0]] * 3)
+    for bad in ([0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [1.0, 2.0], "down"):
+        with pytest.raises(GeometryError, match="nadir_cam"):
+            identify_craters(det, CAMERA, altitude_m=100e3, attitude=np.eye(3),
+                             index=small_index, nadir_cam=bad)

@@ -587,6 +587,13 @@ class _Recorder:
                 rec["estimated_bias_deg"] = np.degrees(self.bias_est[0]).tolist()
                 rec["estimated_bias_sigma_deg"] = np.degrees(self.bias_est[1]).tolist()
             out["attitude"] = rec
+        cam = s.config.camera
+        if cam.off_nadir_deg > 0:  # oblique views (issue 27 item 3); nadir records as before
+            out["camera"] = {"off_nadir_deg": cam.off_nadir_deg,
+                             "off_nadir_azimuth_deg": cam.off_nadir_azimuth_deg,
+                             "max_shape_difference": s.navigator_config(
+                                 self.detector).match.max_shape_difference,
+                             "foreshortening_aware_detection": True}
         return out
 
     def _recovery_meta(self) -> dict:
