@@ -138,5 +138,6 @@ def test_digest_includes_the_world_kind_and_keeps_old_digests():
     del old["faults"], old["recovery"]  # nor [faults] and [recovery] at theirs (issue 16)
     del old["map"]  # nor [map] at its default, the Head + Povilaitis map (issue 26)
     del old["trajectory"], old["attitude"]  # nor the orbit and the exact attitude (issue 27)
+    del old["camera"]["off_nadir_deg"], old["camera"]["off_nadir_azimuth_deg"]  # nor nadir
     legacy = hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()
     assert syn.digest() == legacy

@@ -704,9 +704,9 @@ def _intersect(geo: _Geometry, pose: Pose, camera: Camera, h_surf: np.ndarray):
     def surface(hp):
         disc = hp * (two_rho + hp)
         ss = np.sqrt(np.maximum(disc + disc0, f32(0.0)))
-        t = t0 - disc / (s0 + ss)
-        nz = t * d2 - hp * o2
         with np.errstate(invalid="ignore", divide="ignore"):  # sky pixels of oblique frames
+            t = t0 - disc / (s0 + ss)
+            nz = t * d2 - hp * o2
             rz = fx / nz
             mx = (t * d0 - hp * o0) * rz + cx
             my = (t * d1 - hp * o1) * rz + cy
