@@ -10,9 +10,11 @@ the band) and a seeded sun (elevation 15-45 deg, any azimuth), the camera is put
 ``--alt-km`` with its boresight on the place's ground point, tilted by each angle along its
 track (``off_nadir_azimuth_deg = 0``), so every tilt looks at the same ground at the image
 centre, in the same light. The frame (:func:`lunanet.render.render_frame`) is detected by
-LunaNet twice: with the frame's :class:`lunanet.camera.SurfaceView` (the foreshortening-aware
-ellipse limit, what an oblique trial runs) and without (the paper's plain 15 % image rule),
-and both are scored against the frame's truth (:func:`lunanet.detect.metrics.match_detections`,
+LunaNet three ways: ``rectified`` (with the frame's :class:`lunanet.camera.SurfaceView`: on
+the rectified view of an oblique frame, :mod:`lunanet.detect.rectify`, what an oblique trial
+runs; at nadir the same as ``view``), ``view`` (on the frame, with the view's
+foreshortening-aware ellipse limit) and ``plain`` (no view: the paper's 15 % image rule, what
+a nadir trial runs), all scored against the frame's truth (:func:`lunanet.detect.metrics.match_detections`,
 the rules of ``lunanet evaluate-detector``). At 45 deg the far side of a 70 deg frame reaches
 the limb, ~19 deg of arc away, so part of it may lie outside the held-out band.
 """
@@ -87,7 +89,8 @@ def main(argv: list[str] | None = None) -> None:
     cam = Camera()
     det = get_detector("lunanet")
     places = draw_places(a.places, a.seed)
-    per = {t: {"view": [], "plain": []} for t in tilts}
+    modes = ("rectified", "view", "plain")
+    per = {t: {m: [] for m in modes} for t in tilts}
     rows = []
     for k, pl in enumerate(places):
         lat, lon = np.radians(pl["lat_deg"]), np.radians(pl["lon_deg"])
@@ -101,7 +104,9 @@ def main(argv: list[str] | None = None) -> None:
                               seed=k)
             t_render = time.perf_counter() - t0
             view = SurfaceView(cam, pose)
-            for mode, kw in (("view", {"view": view}), ("plain", {})):
+            for mode, kw, rect in (("rectified", {"view": view}, True),
+                                   ("view", {"view": view}, False), ("plain", {}, False)):
+                det.rectify_oblique = rect
                 found = det.detect(fr.image, **kw)
                 m = match_detections(found, fr.truth.ellipses, fr.truth.catalog_id,
                                      fr.image.shape[:2])
@@ -113,15 +118,15 @@ def main(argv: list[str] | None = None) -> None:
         print(f"place {k + 1}/{len(places)} done", flush=True)
     summary = {}
     for t in tilts:
-        for mode in ("view", "plain"):
+        for mode in modes:
             s = aggregate_matches(per[t][mode])
             summary[f"{t:g}/{mode}"] = {"precision": s.precision, "recall": s.recall,
                                         "f1": s.f1}
-    base = summary[f"{tilts[0]:g}/view"]["f1"]
-    print(f"{'tilt':>5} {'mode':>6} {'P':>6} {'R':>6} {'F1':>6} {'F1/nadir':>8}")
+    base = summary[f"{tilts[0]:g}/plain"]["f1"]
+    print(f"{'tilt':>5} {'mode':>9} {'P':>6} {'R':>6} {'F1':>6} {'F1/nadir':>8}")
     for key, s in summary.items():
         t, mode = key.split("/")
-        print(f"{t:>5} {mode:>6} {s['precision']:6.3f} {s['recall']:6.3f} {s['f1']:6.3f} "
+        print(f"{t:>5} {mode:>9} {s['precision']:6.3f} {s['recall']:6.3f} {s['f1']:6.3f} "
               f"{s['f1'] / base if base else float('nan'):8.3f}")
     out = {"world": a.world, "places": places, "tilts_deg": tilts, "alt_km": a.alt_km,
            "seed": a.seed, "summary": summary, "frames": rows}

@@ -262,3 +262,49 @@ def test_conic_matching_of_a_tilted_frame(catalog):
     others = {int(i) for j, i in enumerate(catalog.ids[idx]) if j != k}
     assert len(others & set(gated.catalog_ids.tolist())) >= 0.8 * len(others)
     assert set(gated.catalog_ids.tolist()) <= others
+
+
+# ------------------------------------------------------------------ the rectified view
+def test_rectified_view_makes_oblique_rims_round_and_maps_them_back_exactly():
+    from lunanet.detect.rectify import rectification, rectify_image, unrectify_ellipses
+
+    r, v = _state()
+    pose = cm.oblique_pose(r, v, 45.0, 0.0)
+    view = cm.SurfaceView(CAM, pose)
+    rect = rectification(view, (256, 256))
+    assert rect.gsd_m == pytest.approx(
+        np.linalg.norm(_ground_under(pose, [(127.5, 127.5)])[0] - pose.position) / CAM.focal_px)
+    pix = [(128.0, 128.0), (90.0, 60.0), (160.0, 200.0)]
+    centers = _ground_under(pose, pix)
+    ell = cm.project_craters(CAM, pose, centers, np.full(3, 5000.0))
+    assert ((ell[:, 2] - ell[:, 3]) / ell[:, 2]).max() > 0.25
+    # The frame's ellipses seen in the rectified image: round at the centre, and within the
+    # paper's 15 % elsewhere (the plane is tangent at the centre: the sphere's curvature).
+    m = rect.M
+    rected = cm.ellipses_from_conics(np.stack([m.T @ cm.ellipse_to_conic(e) @ m for e in ell]))
+    flat = (rected[:, 2] - rected[:, 3]) / rected[:, 2]
+    assert flat[0] < 0.005 and flat.max() < 0.15
+    # ... and back: exactly the frame's.
+    np.testing.assert_allclose(unrectify_ellipses(rected, rect)[:, :4], ell[:, :4], rtol=1e-8)
+    img = np.full((256, 256), 100, np.uint8)
+    warped, cover = rectify_image(img, rect)
+    assert warped.shape == rect.shape and cover.any() and not cover.all()
+    # A rectified rim on canvas the frame does not cover is dropped.
+    iy, ix = np.argwhere(~cover)[0]
+    assert len(unrectify_ellipses([[ix, iy, 6.0, 6.0, 0.0]], rect, cover)) == 0
+
+
+def test_detector_rectifies_an_oblique_frame_only(monkeypatch):
+    from lunanet.detect.lunanet import LunaNetDetector, _is_oblique
+
+    r, v = _state()
+    assert not _is_oblique(cm.SurfaceView(CAM, cm.nadir_pose(r, v)), (256, 256))
+    assert _is_oblique(cm.SurfaceView(CAM, cm.oblique_pose(r, v, 30.0)), (256, 256))
+    calls = []
+    monkeypatch.setattr(LunaNetDetector, "_detect_rectified",
+                        lambda self, image, view: calls.append(view) or [])
+    det = LunaNetDetector.__new__(LunaNetDetector)  # no weights needed for the dispatch
+    det.rectify_oblique = True
+    assert det.detect(np.zeros((256, 256), np.uint8),
+                      view=cm.SurfaceView(CAM, cm.oblique_pose(r, v, 30.0))) == []
+    assert len(calls) == 1

@@ -347,6 +347,10 @@ class LunaNetDetector:
     name = "lunanet"
     uses_sun = False
     uses_view = True
+    #: With a view of an oblique frame (boresight ground more foreshortened than
+    #: :data:`OBLIQUE_RATIO`), detect on the rectified view (:meth:`_detect_rectified`);
+    #: False: on the frame itself with the view's foreshortening-aware ellipse limit.
+    rectify_oblique = True
 
     def __init__(
         self,
@@ -540,12 +544,29 @@ class LunaNetDetector:
         the foreshortening-aware ellipse limit of an oblique frame
         (:func:`~lunanet.detect.postprocess.probability_to_ellipses`); None: the paper's rule.
         """
+        if view is not None and self.rectify_oblique and _is_oblique(view, np.shape(image)):
+            return self._detect_rectified(image, view)
         if self.scales == SINGLE_SCALE:
             return probability_to_ellipses(self.probability(image), self.postprocess, view=view)
         cfg = self.postprocess
         return merge_scales(self.detect_levels(image, view=view), max_radius_px=self.scale_max_radius_px,
                             center_px=cfg.merge_center_px, center_frac=cfg.merge_center_frac,
                             radius_frac=cfg.merge_radius_frac)
+
+    def _detect_rectified(self, image: np.ndarray, view: SurfaceView) -> list[Ellipse]:
+        """An oblique frame's rims found on its rectified view (:mod:`lunanet.detect.rectify`)
+        and mapped back to its pixels."""
+        from lunanet.detect.rectify import rectification, rectify_image, unrectify_ellipses
+
+        img = np.asarray(image)
+        if img.ndim == 3 and img.shape[-1] == 1:
+            img = img[..., 0]
+        rect = rectification(view, img.shape[:2])
+        warped, cover = rectify_image(img, rect)
+        found = self.detect(warped)  # the rectified view is nadir-like: the image rule
+        arr = np.array([e.as_array() for e in found]).reshape(-1, 5)
+        back = unrectify_ellipses(arr, rect, cover)
+        return [Ellipse.from_array(r) for r in back]
 
     def detect_levels(self, image: np.ndarray, *, view: SurfaceView | None = None
                       ) -> list[tuple[float, np.ndarray]]:
@@ -577,6 +598,16 @@ class LunaNetDetector:
             found = probability_to_ellipses(self._probability(level), self.postprocess, view=lv)
             out.append((s, rescale_ellipses(found, sx, sy)))
         return out
+
+
+OBLIQUE_RATIO = 0.95
+"""Predicted axis ratio at the image centre below which a view counts as oblique."""
+
+
+def _is_oblique(view: SurfaceView, shape: tuple[int, ...]) -> bool:
+    h, w = int(shape[0]), int(shape[1])
+    ratio = view.predicted_axis_ratio([[(w - 1) / 2.0, (h - 1) / 2.0]])[0]
+    return bool(np.isfinite(ratio) and ratio < OBLIQUE_RATIO)
 
 
 def _flip_hw(t: torch.Tensor, k: int) -> torch.Tensor:
