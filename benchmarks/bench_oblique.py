@@ -82,14 +82,18 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--tilts", default="0,30,45")
     ap.add_argument("--alt-km", type=float, default=100.0)
+    ap.add_argument("--max-stretch", type=float, default=1.5,
+                    help="rectified canvas, at most this many times the frame's size")
+    ap.add_argument("--modes", default="rectified,view,plain")
     ap.add_argument("--json", type=Path, default=DEFAULT_OUT)
     a = ap.parse_args(argv)
     tilts = [float(t) for t in a.tilts.split(",")]
     world = make_world(a.world, seed=0)
     cam = Camera()
     det = get_detector("lunanet")
+    det.rectify_max_stretch = a.max_stretch
     places = draw_places(a.places, a.seed)
-    modes = ("rectified", "view", "plain")
+    modes = tuple(m for m in ("rectified", "view", "plain") if m in a.modes.split(","))
     per = {t: {m: [] for m in modes} for t in tilts}
     rows = []
     for k, pl in enumerate(places):
@@ -106,6 +110,8 @@ def main(argv: list[str] | None = None) -> None:
             view = SurfaceView(cam, pose)
             for mode, kw, rect in (("rectified", {"view": view}, True),
                                    ("view", {"view": view}, False), ("plain", {}, False)):
+                if mode not in modes:
+                    continue
                 det.rectify_oblique = rect
                 found = det.detect(fr.image, **kw)
                 m = match_detections(found, fr.truth.ellipses, fr.truth.catalog_id,
@@ -122,13 +128,13 @@ def main(argv: list[str] | None = None) -> None:
             s = aggregate_matches(per[t][mode])
             summary[f"{t:g}/{mode}"] = {"precision": s.precision, "recall": s.recall,
                                         "f1": s.f1}
-    base = summary[f"{tilts[0]:g}/plain"]["f1"]
+    base = summary[f"{tilts[0]:g}/{modes[-1]}"]["f1"]
     print(f"{'tilt':>5} {'mode':>9} {'P':>6} {'R':>6} {'F1':>6} {'F1/nadir':>8}")
     for key, s in summary.items():
         t, mode = key.split("/")
         print(f"{t:>5} {mode:>9} {s['precision']:6.3f} {s['recall']:6.3f} {s['f1']:6.3f} "
               f"{s['f1'] / base if base else float('nan'):8.3f}")
-    out = {"world": a.world, "places": places, "tilts_deg": tilts, "alt_km": a.alt_km,
+    out = {"world": a.world, "max_stretch": a.max_stretch, "places": places, "tilts_deg": tilts, "alt_km": a.alt_km,
            "seed": a.seed, "summary": summary, "frames": rows}
     a.json.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(a.json, json.dumps(out, indent=1))

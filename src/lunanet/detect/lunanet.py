@@ -351,6 +351,9 @@ class LunaNetDetector:
     #: :data:`OBLIQUE_RATIO`), detect on the rectified view (:meth:`_detect_rectified`);
     #: False: on the frame itself with the view's foreshortening-aware ellipse limit.
     rectify_oblique = True
+    #: The rectified canvas spans at most this many times the frame's size
+    #: (:func:`lunanet.detect.rectify.rectification`).
+    rectify_max_stretch = 1.5
 
     def __init__(
         self,
@@ -561,7 +564,7 @@ class LunaNetDetector:
         img = np.asarray(image)
         if img.ndim == 3 and img.shape[-1] == 1:
             img = img[..., 0]
-        rect = rectification(view, img.shape[:2])
+        rect = rectification(view, img.shape[:2], max_stretch=self.rectify_max_stretch)
         warped, cover = rectify_image(img, rect)
         found = self.detect(warped)  # the rectified view is nadir-like: the image rule
         arr = np.array([e.as_array() for e in found]).reshape(-1, 5)

@@ -43,6 +43,16 @@ that the network has drawn (measured in ``benchmarks/bench_postprocess.py``):
   contour fit is kept only where neither explains it. ``hole_fit=False`` gives the paper's
   pipeline alone.
 
+* **Oblique frames** (issue 27): with the frame's pose known (``view``, a
+  :class:`lunanet.camera.SurfaceView` from the star tracker and the filter's prior), the
+  ``max_axis_difference`` limit applies to each ellipse mapped onto the ground plane under its
+  centre (``H^T A H``, ``H`` that plane's homography to the image): a true rim, a circle on
+  the ground, passes however foreshortened it looks (up to ~cos of the emission angle), while
+  an ellipse no ground circle makes there (round in the image, or flattened across the tilt)
+  still fails. Without a view (every nadir run) the paper's image rule applies, bit for bit.
+  LunaNet goes further for oblique frames: it detects on their rectified view
+  (:mod:`lunanet.detect.rectify`).
+
 All sizes are in pixels of the probability map; image coordinates have x to the right, y down
 and pixel centres at integers.
 
