@@ -30,6 +30,13 @@ each a function of its own that :func:`match_craters` calls in turn:
    sigma, is not admissible; nor are detections (and predicted craters) centred outside the
    image (:attr:`MatchConfig.ignore_outside_image`): the wide gate, ``_gate_candidates``.
 
+   The prediction is each crater's projected conic, so in an oblique frame its ellipse is
+   foreshortened as the detection's should be; the cost above compares only centres and
+   mean diameters (a circle's figures), so with :attr:`MatchConfig.max_shape_difference` set
+   (oblique trials) a pair is also inadmissible when the detected ellipse, seen in the axes
+   where the predicted one is a circle, is not round to within it (:func:`shape_difference`:
+   axis ratio and orientation of the two conics).
+
    A position error shifts the whole predicted pattern together, so the pairs admissible under
    the wide prior gate are first made to vote on a common shift: two candidate pairs agree when
    the difference of their offsets is explained by one camera-position error, i.e. is small

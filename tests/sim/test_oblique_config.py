@@ -57,6 +57,16 @@ def test_cli_refuses_a_bad_tilt_in_one_line(capsys):
         assert "off-nadir-deg" in err or "off_nadir_deg" in err, err
 
 
+def test_montecarlo_takes_the_tilt_options(tmp_path, capsys):
+    from lunanet.cli import main
+
+    code = main(["montecarlo", "--world", "synthetic", "--trajectories", "1", "--frames", "3",
+                 "--detectors", "truth", "--brightness", "1.0", "--off-nadir-deg", "46",
+                 "--off-nadir-azimuth-deg", "10", "--out", str(tmp_path / "mc"), "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0 and "off_nadir_deg" in err, err
+
+
 def test_trial_setup_tilts_the_poses_and_the_matcher():
     nadir = TrajectorySetup(load_config(world="synthetic", frames=4), 3)
     for p, r, v in zip(nadir.poses, nadir.trajectory.position, nadir.trajectory.velocity,
