@@ -14,7 +14,8 @@ LunaNet three ways: ``rectified`` (with the frame's :class:`lunanet.camera.Surfa
 the rectified view of an oblique frame, :mod:`lunanet.detect.rectify`, what an oblique trial
 runs; at nadir the same as ``view``), ``view`` (on the frame, with the view's
 foreshortening-aware ellipse limit) and ``plain`` (no view: the paper's 15 % image rule, what
-a nadir trial runs), all scored against the frame's truth (:func:`lunanet.detect.metrics.match_detections`,
+a nadir trial runs), all scored against the frame's truth
+(:func:`lunanet.detect.metrics.match_detections`,
 the rules of ``lunanet evaluate-detector``). At 45 deg the far side of a 70 deg frame reaches
 the limb, ~19 deg of arc away, so part of it may lie outside the held-out band.
 """
@@ -118,7 +119,8 @@ def main(argv: list[str] | None = None) -> None:
                                      fr.image.shape[:2])
                 per[t][mode].append(m)
                 s = aggregate_matches([m])
-                rows.append({"place": k, "tilt_deg": t, "mode": mode, "truth": len(fr.truth.ellipses),
+                rows.append({"place": k, "tilt_deg": t, "mode": mode,
+                             "truth": len(fr.truth.ellipses),
                              "detections": len(found), "precision": s.precision,
                              "recall": s.recall, "f1": s.f1, "render_s": t_render})
         print(f"place {k + 1}/{len(places)} done", flush=True)
@@ -134,7 +136,8 @@ def main(argv: list[str] | None = None) -> None:
         t, mode = key.split("/")
         print(f"{t:>5} {mode:>9} {s['precision']:6.3f} {s['recall']:6.3f} {s['f1']:6.3f} "
               f"{s['f1'] / base if base else float('nan'):8.3f}")
-    out = {"world": a.world, "max_stretch": a.max_stretch, "places": places, "tilts_deg": tilts, "alt_km": a.alt_km,
+    out = {"world": a.world, "max_stretch": a.max_stretch, "places": places,
+           "tilts_deg": tilts, "alt_km": a.alt_km,
            "seed": a.seed, "summary": summary, "frames": rows}
     a.json.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(a.json, json.dumps(out, indent=1))

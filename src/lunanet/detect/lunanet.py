@@ -552,7 +552,8 @@ class LunaNetDetector:
         if self.scales == SINGLE_SCALE:
             return probability_to_ellipses(self.probability(image), self.postprocess, view=view)
         cfg = self.postprocess
-        return merge_scales(self.detect_levels(image, view=view), max_radius_px=self.scale_max_radius_px,
+        return merge_scales(self.detect_levels(image, view=view),
+                            max_radius_px=self.scale_max_radius_px,
                             center_px=cfg.merge_center_px, center_frac=cfg.merge_center_frac,
                             radius_frac=cfg.merge_radius_frac)
 

@@ -80,8 +80,8 @@ import numpy as np
 from lunanet.camera import Ellipse, SurfaceView
 from lunanet.errors import ConfigError, ImageError
 
-__all__ = ["PostprocessConfig", "axis_difference", "fit_ellipse", "fit_ellipses_batched", "merge_duplicates",
-           "merge_scales", "probability_to_ellipses", "rescale_ellipses"]
+__all__ = ["PostprocessConfig", "axis_difference", "fit_ellipse", "fit_ellipses_batched",
+           "merge_duplicates", "merge_scales", "probability_to_ellipses", "rescale_ellipses"]
 
 _THINNING = ("skeleton", "erode", "none")
 

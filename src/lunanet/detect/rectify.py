@@ -110,7 +110,8 @@ def rectify_image(image: np.ndarray, rect: Rectification) -> tuple[np.ndarray, n
     img = np.ascontiguousarray(image)
     out = cv2.warpPerspective(img, rect.M, (w, h), flags=flags, borderMode=cv2.BORDER_REPLICATE)
     ones = np.ones(img.shape[:2], np.uint8)
-    cover = cv2.warpPerspective(ones, rect.M, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+    cover = cv2.warpPerspective(ones, rect.M, (w, h),
+                                flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     return out, cover.astype(bool)
 
