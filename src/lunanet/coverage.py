@@ -133,12 +133,14 @@ def world_info(world: Any) -> dict[str, Any]:
     return out
 
 
-def footprint_margin_deg(camera: Camera, alt_km: float) -> float:
+def footprint_margin_deg(camera: Camera, alt_km: float, off_nadir_deg: float = 0.0) -> float:
     """Footprint half-width of a nadir frame, degrees of arc from the sub-camera point.
 
     The angle from the sub-camera point to the farthest image corner on ground at
     :data:`LOWEST_GROUND_M` (:func:`lunanet.catalog.footprint_cone`), for a camera at
-    ``alt_km`` above the 1737.4 km sphere. Attitude about nadir does not change it.
+    ``alt_km`` above the 1737.4 km sphere. Attitude about nadir does not change it. A camera
+    tilted ``off_nadir_deg`` from nadir (:func:`lunanet.camera.oblique_attitude`) sees farther:
+    the largest such angle over tilt directions every 15 deg (up to the horizon).
 
     Parameters
     ----------
@@ -152,9 +154,16 @@ def footprint_margin_deg(camera: Camera, alt_km: float) -> float:
     if not (np.isfinite(alt_km) and alt_km > 0):
         raise ConfigError(f"altitude must be a finite number of km > 0; got {alt_km}")
     r = np.array([moon.RADIUS_M + float(alt_km) * 1e3, 0.0, 0.0])
-    pose = nadir_pose(r, np.array([0.0, 1.0, 0.0]))
-    _, half = footprint_cone(camera, pose, relief_m=LOWEST_GROUND_M)
-    return float(np.degrees(half))
+    v = np.array([0.0, 1.0, 0.0])
+    if off_nadir_deg == 0:
+        pose = nadir_pose(r, v)
+        _, half = footprint_cone(camera, pose, relief_m=LOWEST_GROUND_M)
+        return float(np.degrees(half))
+    from lunanet.camera import oblique_pose
+
+    return float(np.degrees(max(
+        footprint_cone(camera, oblique_pose(r, v, off_nadir_deg, az),
+                       relief_m=LOWEST_GROUND_M)[1] for az in np.arange(0.0, 360.0, 15.0))))
 
 
 def frame_ground_latlon(pose: Pose, camera: Camera, *, per_side: int = 8,

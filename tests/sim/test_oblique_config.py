@@ -95,3 +95,16 @@ def test_navigate_oblique_records_the_tilt(tmp_path):
     assert rec["camera"]["off_nadir_azimuth_deg"] == 90.0
     assert rec["camera"]["max_shape_difference"] == OBLIQUE_SHAPE_DIFFERENCE
     assert rec["craters_per_frame"] > 0
+
+
+def test_footprint_margin_of_a_tilted_camera_reaches_farther():
+    from lunanet.camera import Camera
+    from lunanet.coverage import LOWEST_GROUND_M, footprint_margin_deg
+    from lunanet.moon import RADIUS_M
+
+    cam = Camera()
+    nadir = footprint_margin_deg(cam, 100.0)
+    assert footprint_margin_deg(cam, 100.0, 0.0) == nadir
+    m15, m45 = footprint_margin_deg(cam, 100.0, 15.0), footprint_margin_deg(cam, 100.0, 45.0)
+    horizon = np.degrees(np.arccos((RADIUS_M + LOWEST_GROUND_M) / (RADIUS_M + 100e3)))
+    assert nadir < m15 < m45 <= horizon + 1e-9

@@ -321,7 +321,8 @@ class TrajectorySetup:
         if coverage is not None:
             # +2 km: J2 makes the near-circular orbit breathe by well under a kilometre.
             kwargs = {"coverage": coverage,
-                      "margin_deg": footprint_margin_deg(self.camera, c.orbit.alt_km_max + 2.0)}
+                      "margin_deg": footprint_margin_deg(self.camera, c.orbit.alt_km_max + 2.0,
+                                                         c.camera.off_nadir_deg)}
         try:
             ic = sample_initial_conditions(
                 np.random.default_rng([seed, _ORBIT]),
