@@ -102,6 +102,12 @@ AttBiasOpt = typer.Option(None, "--attitude-bias-deg", help="Star tracker bias, 
 StarTrackerOpt = typer.Option(None, "--star-tracker/--exact-attitude", help="Attitude from a "
                               "star tracker (noise 0.01 deg, bias 0.02 deg unless given) or "
                               "exact; default: the config's [attitude], else exact.")
+OffNadirOpt = typer.Option(None, "--off-nadir-deg", help="Camera tilt from nadir, deg, 0 to 45 "
+                           "(known to the navigator with the attitude); default: the "
+                           "config's [camera], else 0 (nadir).")
+OffNadirAzOpt = typer.Option(None, "--off-nadir-azimuth-deg", help="Direction of the tilt, "
+                             "deg from the along-track direction towards image +y; default: "
+                             "the config's [camera], else 0 (forward).")
 TruthNoiseOpt = typer.Option(0.75, "--truth-noise-px", help="truth detector: centre noise, px.")
 TruthFalseOpt = typer.Option(0.2, "--truth-false-fraction", help="truth detector: share of "
                              "injected false rims.")
@@ -833,6 +839,8 @@ def montecarlo_cmd(
     attitude_noise_deg: float | None = AttNoiseOpt,
     attitude_bias_deg: float | None = AttBiasOpt,
     star_tracker: bool | None = StarTrackerOpt,
+    off_nadir_deg: float | None = OffNadirOpt,
+    off_nadir_azimuth_deg: float | None = OffNadirAzOpt,
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
@@ -849,7 +857,9 @@ def montecarlo_cmd(
                          dem_dir=dem_dir, wac_dir=wac_dir, map=map_name, trajectory=trajectory,
                          attitude_noise_deg=attitude_noise_deg,
                          attitude_bias_deg=attitude_bias_deg, star_tracker=star_tracker,
-                         track_region=_track_region(track_region))
+                         track_region=_track_region(track_region),
+                         off_nadir_deg=off_nadir_deg,
+                         off_nadir_azimuth_deg=off_nadir_azimuth_deg)
     _check_wac_dir(wac_dir, cfg.world.kind)
     _montecarlo_and_report(cfg, out, workers, scheduler, json_path, quiet)
 
@@ -1060,6 +1070,8 @@ def navigate_cmd(
     attitude_noise_deg: float | None = AttNoiseOpt,
     attitude_bias_deg: float | None = AttBiasOpt,
     star_tracker: bool | None = StarTrackerOpt,
+    off_nadir_deg: float | None = OffNadirOpt,
+    off_nadir_azimuth_deg: float | None = OffNadirAzOpt,
     json_path: Path | None = JsonOpt,
     quiet: bool = QuietOpt,
 ) -> None:
@@ -1078,7 +1090,8 @@ def navigate_cmd(
                  world=None if world is None else _world_kind(world, wac=True),
                  dem_dir=dem_dir, wac_dir=wac_dir, map=map_name, trajectory=trajectory,
                  attitude_noise_deg=attitude_noise_deg, attitude_bias_deg=attitude_bias_deg,
-                 star_tracker=star_tracker, track_region=_track_region(track_region))
+                 star_tracker=star_tracker, track_region=_track_region(track_region),
+                 off_nadir_deg=off_nadir_deg, off_nadir_azimuth_deg=off_nadir_azimuth_deg)
     cfg = _load_scenario(config, options, frames=frames, **given)
     if frames is None and cfg.trajectory.kind != "descent":
         # an orbit's --frames default (it has always overridden the config's frames)
@@ -1103,7 +1116,8 @@ def navigate_cmd(
         figures = _descent_figures(result)
         summary.update(figures)
         payload.update(figures)
-    for key in ("trajectory", "attitude"):  # a descent; a star tracker's assumed/true errors
+    for key in ("trajectory", "attitude", "camera"):  # a descent; a star tracker's assumed/true
+        # errors; an oblique camera's tilt
         if key in result.meta:
             payload[key] = result.meta[key]
     if "nav_events" in result.meta:
