@@ -85,6 +85,7 @@ def test_digest_of_a_config_without_a_model_is_unchanged():
     del data["map"]  # nor [map] at its default, the Head + Povilaitis map (issue 26)
     del data["trajectory"], data["attitude"]  # nor the orbit and the exact attitude (issue 27)
     del data["world"]["track_region"]  # nor the wac track region at its default (issue 30)
+    del data["camera"]["off_nadir_deg"], data["camera"]["off_nadir_azimuth_deg"]  # nor nadir
     assert cfg.measured_noise_figures() == {}
     assert cfg.digest() == hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
 

@@ -701,8 +701,8 @@ def run_trajectory_group(
         sun_bias = {d: config.filter.noise_figures(d, setup.world_kind, config.match)
                     .sun_bias_over_r for d in detectors}
         tilt = config.camera.off_nadir_deg
-        identifier = _Identifier(cat, None if tilt <= 0 else nadir_in_camera(
-            tilt, config.camera.off_nadir_azimuth_deg))
+        identifier = _Identifier(cat) if tilt <= 0 else _Identifier(
+            cat, nadir_cam=nadir_in_camera(tilt, config.camera.off_nadir_azimuth_deg))
         navs, recs = {}, {}
         for d, b in pairs:
             navs[d, b] = Navigator(
