@@ -32,6 +32,7 @@ from lunanet import moon
 from lunanet.camera import Camera, Pose, nadir_pose
 from lunanet.errors import ConfigError
 from lunanet.orbit import Box, inside_coverage
+from lunanet.worldkind import is_real_surface
 
 __all__ = [
     "LOWEST_GROUND_M",
@@ -59,8 +60,6 @@ def world_kind(world: Any) -> str:
 
 
 def _is_real_surface(world: Any) -> bool:
-    from lunanet.world import is_real_surface
-
     return is_real_surface(world_kind(world))
 
 

@@ -70,6 +70,7 @@ from scipy.spatial import cKDTree
 from lunanet import moon
 from lunanet.catalog import DEFAULT_MAP, CraterCatalog, load_map
 from lunanet.errors import ConfigError, GeometryError
+from lunanet.worldkind import REAL_SURFACE_KINDS, WORLD_KINDS, WorldKind, is_real_surface
 
 __all__ = [
     "MARIA",
@@ -88,8 +89,6 @@ __all__ = [
     "noise_world_kind",
 ]
 
-WORLD_KINDS = ("real", "synthetic", "wac")
-"""Names accepted by :func:`make_world` (and by ``--world`` / the scenario's ``world``)."""
 
 WAC_ALT_KM = 350.0
 """Default altitude of the wac world, km (the scenario's ``[orbit]`` when it names none, and
@@ -100,19 +99,6 @@ WAC_TRACK_REGIONS = ("test", "val", "train")
 """Regions of the WAC mosaic a wac world's tracks may be put in (``WacWorld.track_region``,
 scenario ``[world] track_region``): the test strip (default, evaluation only), the validation
 and the training region (:data:`lunanet.protocol.WAC_REGIONS` gives their bounds)."""
-
-REAL_SURFACE_KINDS = ("real", "wac")
-"""World kinds whose surface is the real Moon (the GLD100 elevation model, the catalogs' real
-errors): ``"real"`` renders the DEM, ``"wac"`` shows the LROC WAC mosaic's pixels on it."""
-
-
-def is_real_surface(kind) -> bool:
-    """Whether a world kind (or a world object, by its ``kind``) has the real lunar surface:
-    the GLD100 DEM under it, catalog craters unperturbed (:data:`REAL_SURFACE_KINDS`)."""
-    if not isinstance(kind, str):
-        kind = getattr(kind, "kind", "synthetic")
-    return kind in REAL_SURFACE_KINDS
-
 
 def noise_world_kind(kind: str) -> str:
     """The world kind whose measured noise figures and filter tuning a world of ``kind`` flies
@@ -346,7 +332,7 @@ class World:
     peppered. Decided per tile, from the host and the tile's seed only.
     """
 
-    kind = "synthetic"
+    kind = WorldKind.SYNTHETIC
     """World kind, one of :data:`WORLD_KINDS` (the renderer dispatches on it)."""
 
     def __init__(
@@ -725,7 +711,7 @@ class RealWorld(World):
     :mod:`lunanet.render.mosaic`), so it is imported lazily, when no ``dem`` was given.
     """
 
-    kind = "real"
+    kind = WorldKind.REAL
 
     def __init__(
         self,
@@ -846,7 +832,7 @@ class WacWorld(RealWorld):
     :mod:`lunanet.render.mosaic`), so it is imported lazily, like the DEM's.
     """
 
-    kind = "wac"
+    kind = WorldKind.WAC
 
     def __init__(self, catalog: CraterCatalog, *, dem=None, dem_dir=None, mosaic=None,
                  wac_dir=None, seed: int = 0, track_region: str | None = "test") -> None:

@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from lunanet.errors import ConfigError
+from lunanet.worldkind import WORLD_KINDS
 
 if TYPE_CHECKING:  # pragma: no cover - annotations only: importing the registry stays light
     from lunanet.camera import Ellipse
@@ -111,8 +112,8 @@ def _check_pair(name: str, world: str) -> str:
     key = str(name).strip().lower()
     if key not in _FACTORIES:
         raise ConfigError(f"unknown detector {name!r}; accepted: {', '.join(DETECTOR_NAMES)}")
-    if world not in ("real", "synthetic", "wac"):
-        raise ConfigError(f"unknown world {world!r}; accepted: real, synthetic, wac")
+    if world not in WORLD_KINDS:
+        raise ConfigError(f"unknown world {world!r}; accepted: {', '.join(WORLD_KINDS)}")
     return key
 
 

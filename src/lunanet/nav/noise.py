@@ -47,6 +47,7 @@ import numpy as np
 
 from lunanet.catalog import SOURCES
 from lunanet.errors import ConfigError, GeometryError
+from lunanet.worldkind import is_real_surface
 
 __all__ = [
     "MEASURED_REAL_CATALOG_ERROR",
@@ -219,7 +220,7 @@ def landmark_model(measured: dict | None, world: str, catalog_sigma_m: float
     if not measured or not measured.get("landmark"):
         return None
     lm = measured["landmark"]
-    if world in ("real", "wac"):
+    if is_real_surface(world):
         return CatalogErrorModel.from_dict(lm)
     return CatalogErrorModel(**{
         s: SourceError(math.hypot(float(catalog_sigma_m), float(lm[s]["s0_m"])),

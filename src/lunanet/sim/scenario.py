@@ -55,6 +55,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from lunanet.detect.registry import DETECTOR_NAMES  # the one list of detector names
 from lunanet.errors import ConfigError
+from lunanet.worldkind import WORLD_KINDS, WorldKind  # the one list of world kinds
 
 if TYPE_CHECKING:
     from lunanet.match import MatchConfig
@@ -84,7 +85,6 @@ __all__ = [
     "load_config",
 ]
 
-WORLD_KINDS = ("real", "synthetic", "wac")
 TRAJECTORY_KINDS = ("orbit", "descent")
 DESCENT_FRAMES = 240
 """Frames of a descent scenario that sets none: the last 10 minutes before periapsis at the
@@ -251,7 +251,7 @@ class WorldConfig(_Model):
     default, so earlier runs keep theirs.
     """
 
-    kind: Literal["real", "synthetic", "wac"] = "real"
+    kind: WorldKind = WorldKind.REAL
     dem_dir: str | None = None
     wac_dir: str | None = None
     seed: int = Field(0, ge=0)

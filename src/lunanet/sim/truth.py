@@ -31,6 +31,7 @@ from lunanet import camera as cm
 from lunanet import moon
 from lunanet.catalog import footprint_cone
 from lunanet.catalog.catalog import rim_heights_m
+from lunanet.worldkind import is_real_surface
 
 __all__ = [
     "MatchFrame",
@@ -89,8 +90,6 @@ def synthetic_truth(world: Any, camera: cm.Camera, pose: cm.Pose, *,
     up, half = footprint_cone(camera, pose)
     gsd = camera.ground_sample_m(pose.altitude_m)
     tc = world.craters_in_cone(up, half * 1.05, min_radius_m=0.5 * min_radius_px * gsd)
-    from lunanet.world import is_real_surface
-
     if is_real_surface(world):
         tc = _on_terrain(world, tc)
     ell = cm.project_craters(camera, pose, tc.center_m, tc.radius_m)

@@ -1,0 +1,64 @@
+"""Every default written once (issue 29): an AST scan of the package for second copies.
+
+The world kinds are listed only by :class:`lunanet.worldkind.WorldKind`; no module writes its
+own tuple, list or set (or ``Literal[...]``) of two or more of their spellings.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import lunanet
+from lunanet.worldkind import WORLD_KINDS, WorldKind
+
+PACKAGE = Path(lunanet.__file__).resolve().parent
+
+
+def _kind_lists(tree: ast.AST) -> list[int]:
+    """Line numbers of literal collections naming two or more world kinds."""
+    found = set()
+    for node in ast.walk(tree):
+        elts = None
+        if isinstance(node, ast.Tuple | ast.List | ast.Set):
+            elts = node.elts
+        elif isinstance(node, ast.Subscript) and isinstance(node.slice, ast.Tuple):
+            elts = node.slice.elts  # Literal["real", "synthetic", ...]
+        if not elts:
+            continue
+        names = {e.value for e in elts if isinstance(e, ast.Constant) and isinstance(e.value, str)}
+        if len(names & set(WORLD_KINDS)) >= 2:
+            found.add(node.lineno)
+    return sorted(found)
+
+
+def test_the_world_kinds_are_listed_once():
+    copies = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        lines = _kind_lists(ast.parse(path.read_text(), filename=str(path)))
+        if lines:
+            copies[str(path.relative_to(PACKAGE))] = lines
+    assert copies == {}, f"second lists of the world kinds: {copies}"
+
+
+def test_the_scan_finds_a_copy():
+    assert _kind_lists(ast.parse('KINDS = ("real", "synthetic")')) == [1]
+    assert _kind_lists(ast.parse('x: Literal["wac", "real"] = "real"')) == [1]
+    assert _kind_lists(ast.parse('x = ("real", "other")')) == []
+
+
+def test_a_kind_is_its_spelling():
+    import json
+
+    from lunanet.worldkind import world_kind_of
+
+    assert WorldKind.REAL == "real" and f"{WorldKind.WAC}" == "wac"
+    assert json.dumps({"kind": WorldKind.SYNTHETIC}) == '{"kind": "synthetic"}'
+    assert world_kind_of(" Real ") is WorldKind.REAL
+    assert world_kind_of(object()) is WorldKind.SYNTHETIC
+    import pytest
+
+    from lunanet.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="accepted: real, synthetic, wac"):
+        world_kind_of("moon")
