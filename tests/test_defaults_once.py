@@ -41,6 +41,25 @@ def test_the_world_kinds_are_listed_once():
     assert copies == {}, f"second lists of the world kinds: {copies}"
 
 
+def _altitude_ranges(tree: ast.AST) -> list[int]:
+    """Line numbers of the literal pair (80, 120) km."""
+    return sorted({n.lineno for n in ast.walk(tree) if isinstance(n, ast.Tuple)
+                   and [getattr(e, "value", None) for e in n.elts] in ([80.0, 120.0], [80, 120])})
+
+
+def test_the_default_altitude_range_is_written_once():
+    from lunanet.orbit import DEFAULT_ALT_KM
+
+    assert DEFAULT_ALT_KM == (80.0, 120.0)
+    copies = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        lines = _altitude_ranges(ast.parse(path.read_text(), filename=str(path)))
+        if lines:
+            copies[str(path.relative_to(PACKAGE))] = lines
+    assert list(copies) == ["orbit.py"] and len(copies["orbit.py"]) == 1, copies
+    assert _altitude_ranges(ast.parse("f(alt=(80.0, 120.0))")) == [1]
+
+
 def test_the_scan_finds_a_copy():
     assert _kind_lists(ast.parse('KINDS = ("real", "synthetic")')) == [1]
     assert _kind_lists(ast.parse('x: Literal["wac", "real"] = "real"')) == [1]

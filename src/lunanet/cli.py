@@ -20,6 +20,7 @@ from typer.core import TyperCommand, TyperGroup
 
 import lunanet
 from lunanet.errors import ConfigError, LunaNetError
+from lunanet.orbit import DEFAULT_ALT_KM
 
 
 def _flags_take_no_value(params: list[Any]) -> list[Any]:
@@ -484,8 +485,10 @@ def evaluate_detector_cmd(
     brightness: float = typer.Option(1.0, "--brightness", help="Scene brightness factor."),
     region: str = typer.Option("held_out", "--region", help="held_out (test places, default), "
                                "train or any."),
-    alt_km_min: float = typer.Option(80.0, "--alt-km-min", help="Lowest altitude, km."),
-    alt_km_max: float = typer.Option(120.0, "--alt-km-max", help="Highest altitude, km."),
+    alt_km_min: float = typer.Option(DEFAULT_ALT_KM[0], "--alt-km-min",
+                                     help="Lowest altitude, km."),
+    alt_km_max: float = typer.Option(DEFAULT_ALT_KM[1], "--alt-km-max",
+                                     help="Highest altitude, km."),
     estimate_sun: bool = typer.Option(False, "--estimate-sun", help="Do not give detectors "
                                       "the true sun azimuth; they estimate it."),
     world: str = WorldOpt,

@@ -464,10 +464,16 @@ def _orbits_through(lat, lon, heading, alt_km, t_mid, omega):
     return inc, raan, u0
 
 
+DEFAULT_ALT_KM: tuple[float, float] = (80.0, 120.0)
+"""The default scenario's altitude range, km (ARCHITECTURE.md: a near-circular orbit at
+80-120 km): the one place it is written; the scenario, the evaluations and the CLI take it
+from here."""
+
+
 def sample_initial_conditions(
     seed: int | np.random.Generator,
     *,
-    alt_km_range: tuple[float, float] = (80.0, 120.0),
+    alt_km_range: tuple[float, float] = DEFAULT_ALT_KM,
     max_abs_lat_deg: float = 55.0,
     duration_s: float = 300.0,
     coverage: Sequence[Sequence[float]] | None = None,

@@ -66,7 +66,12 @@ import numpy as np
 from lunanet import moon
 from lunanet.camera import Camera, Pose, nadir_pose
 from lunanet.errors import ConfigError
-from lunanet.orbit import circular_orbit_state, inside_coverage, sample_initial_conditions
+from lunanet.orbit import (
+    DEFAULT_ALT_KM,
+    circular_orbit_state,
+    inside_coverage,
+    sample_initial_conditions,
+)
 
 __all__ = [
     "HELD_OUT_LON_DEG",
@@ -286,7 +291,7 @@ def sample_frame_specs(
     seed: int,
     *,
     region: str = "held_out",
-    alt_km_range: tuple[float, float] = (80.0, 120.0),
+    alt_km_range: tuple[float, float] = DEFAULT_ALT_KM,
     sun_elevation_deg: tuple[float, float] = (15.0, 45.0),
     coverage: Sequence[Sequence[float]] | None = None,
     margin_deg: float = 0.0,

@@ -37,6 +37,7 @@ from lunanet.detect.metrics import (
 )
 from lunanet.detect.registry import get_detector, run_detector, uses_sun
 from lunanet.errors import ConfigError
+from lunanet.orbit import DEFAULT_ALT_KM
 from lunanet.protocol import frame_limits, renderer_fingerprint, sample_frame_specs
 
 __all__ = [
@@ -68,7 +69,7 @@ def generate_frames(
     brightness: float = 1.0,
     *,
     region: str = "held_out",
-    alt_km_range: tuple[float, float] = (80.0, 120.0),
+    alt_km_range: tuple[float, float] = DEFAULT_ALT_KM,
     sun_elevation_deg: tuple[float, float] = (15.0, 45.0),
     camera: Camera | None = None,
     progress: bool = False,
@@ -255,7 +256,7 @@ def evaluate(
     brightness: float = 1.0,
     *,
     region: str = "held_out",
-    alt_km_range: tuple[float, float] = (80.0, 120.0),
+    alt_km_range: tuple[float, float] = DEFAULT_ALT_KM,
     give_sun: bool = True,
     progress: bool = False,
     world: Any = "synthetic",

@@ -57,6 +57,7 @@ from lunanet.coverage import world_info
 from lunanet.detect.registry import get_detector, reads_truth, run_detector
 from lunanet.errors import ConfigError
 from lunanet.match import MatchConfig, MatchResult, match_craters
+from lunanet.orbit import DEFAULT_ALT_KM
 from lunanet.protocol import frame_limits, sample_frame_specs
 from lunanet.sim.truth import (
     MatchFrame,
@@ -225,7 +226,7 @@ def calibrate_match_config(
     ratio: list[float] = []
     cat_px: list[float] = []
     f = camera.focal_px
-    limits = frame_limits(world, camera, 120.0, region)
+    limits = frame_limits(world, camera, DEFAULT_ALT_KM[1], region)
     for spec in sample_frame_specs(int(frames), int(seed), region=region, **limits):
         frame = make_frame(spec, camera, source=source, brightness=brightness, world=world)
         dets, origin = _detect(det_obj, frame, spec.index, camera)
@@ -410,7 +411,7 @@ def evaluate_matcher_sweep(
                                    **frame_limits(world, camera, WAC_ALT_KM + 2.0, region))
     else:
         specs = sample_frame_specs(int(frames), int(seed), region=region,
-                                   **frame_limits(world, camera, 120.0, region))
+                                   **frame_limits(world, camera, DEFAULT_ALT_KM[1], region))
     n_err = len(errors)
     totals: list[dict[str, int]] = [{} for _ in errors]
     methods = [{"ransac": 0, "cluster": 0, "single": 0, "none": 0} for _ in errors]

@@ -55,6 +55,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from lunanet.detect.registry import DETECTOR_NAMES  # the one list of detector names
 from lunanet.errors import ConfigError
+from lunanet.orbit import DEFAULT_ALT_KM
 from lunanet.worldkind import WORLD_KINDS, WorldKind  # the one list of world kinds
 
 if TYPE_CHECKING:
@@ -117,8 +118,8 @@ def _finite(default=..., **kw):
 class OrbitConfig(_Model):
     """Random near-circular orbits; ground tracks stay within ``max_abs_lat_deg``."""
 
-    alt_km_min: float = _finite(80.0, ge=10.0, le=5000.0)
-    alt_km_max: float = _finite(120.0, ge=10.0, le=5000.0)
+    alt_km_min: float = _finite(DEFAULT_ALT_KM[0], ge=10.0, le=5000.0)
+    alt_km_max: float = _finite(DEFAULT_ALT_KM[1], ge=10.0, le=5000.0)
     max_abs_lat_deg: float = _finite(55.0, gt=0.0, le=90.0)
 
     @model_validator(mode="after")
