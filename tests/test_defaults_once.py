@@ -60,6 +60,35 @@ def test_the_default_altitude_range_is_written_once():
     assert _altitude_ranges(ast.parse("f(alt=(80.0, 120.0))")) == [1]
 
 
+def _noise_defaults(tree: ast.AST) -> list[int]:
+    """Line numbers of parameters named ``*noise_px`` defaulting to the literal 0.75."""
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.arguments):
+            pos = node.posonlyargs + node.args
+            pairs = list(zip(pos[len(pos) - len(node.defaults):], node.defaults, strict=True))
+            pairs += [(a, d) for a, d in zip(node.kwonlyargs, node.kw_defaults, strict=True)
+                      if d is not None]
+            found += [d.lineno for a, d in pairs if a.arg.endswith("noise_px")
+                      and isinstance(d, ast.Constant) and d.value == 0.75]
+    return found
+
+
+def test_the_truth_detectors_noise_is_written_once():
+    """0.75 px is a default only as lunanet.detect.truth.TRUTH_NOISE_PX."""
+    from lunanet.detect.truth import TRUTH_NOISE_PX, TruthDetector
+
+    assert TruthDetector().noise_px == TRUTH_NOISE_PX == 0.75
+    copies = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        lines = _noise_defaults(ast.parse(path.read_text(), filename=str(path)))
+        if lines:
+            copies[str(path.relative_to(PACKAGE))] = lines
+    assert copies == {}, f"second defaults of the truth noise: {copies}"
+    assert _noise_defaults(ast.parse("def f(a, truth_noise_px=0.75): pass")) == [1]
+    assert _noise_defaults(ast.parse("def f(*, noise_px=0.75, b=1): pass")) == [1]
+
+
 def test_the_scan_finds_a_copy():
     assert _kind_lists(ast.parse('KINDS = ("real", "synthetic")')) == [1]
     assert _kind_lists(ast.parse('x: Literal["wac", "real"] = "real"')) == [1]

@@ -19,6 +19,7 @@ import typer
 from typer.core import TyperCommand, TyperGroup
 
 import lunanet
+from lunanet.detect.truth import TRUTH_NOISE_PX
 from lunanet.errors import ConfigError, LunaNetError
 from lunanet.orbit import DEFAULT_ALT_KM
 
@@ -109,7 +110,8 @@ OffNadirOpt = typer.Option(None, "--off-nadir-deg", help="Camera tilt from nadir
 OffNadirAzOpt = typer.Option(None, "--off-nadir-azimuth-deg", help="Direction of the tilt, "
                              "deg from the along-track direction towards image +y; default: "
                              "the config's [camera], else 0 (forward).")
-TruthNoiseOpt = typer.Option(0.75, "--truth-noise-px", help="truth detector: centre noise, px.")
+TruthNoiseOpt = typer.Option(TRUTH_NOISE_PX, "--truth-noise-px",
+                             help="truth detector: centre noise, px.")
 TruthFalseOpt = typer.Option(0.2, "--truth-false-fraction", help="truth detector: share of "
                              "injected false rims.")
 

@@ -17,6 +17,10 @@ import numpy as np
 from lunanet.camera import Ellipse
 from lunanet.errors import ConfigError
 
+TRUTH_NOISE_PX = 0.75
+"""The truth detector's default centre noise, px (1 sigma per axis): the one place it is
+written; the matcher and identification evaluations and the CLI take it from here."""
+
 __all__ = ["TruthDetector"]
 
 
@@ -49,7 +53,7 @@ class TruthDetector:
     uses_sun = False
     reads_truth = True
 
-    def __init__(self, *, noise_px: float = 0.75, axis_noise_px: float = 0.5,
+    def __init__(self, *, noise_px: float = TRUTH_NOISE_PX, axis_noise_px: float = 0.5,
                  drop_fraction: float = 0.0, false_fraction: float = 0.2,
                  min_radius_px: float = 4.0, false_radius_px: tuple[float, float] = (4.0, 20.0),
                  seed: int = 0) -> None:

@@ -41,6 +41,7 @@ import numpy as np
 from lunanet import camera as cm
 from lunanet.catalog import CraterCatalog
 from lunanet.coverage import world_info
+from lunanet.detect.truth import TRUTH_NOISE_PX
 from lunanet.errors import ConfigError
 from lunanet.protocol import frame_limits, sample_frame_specs
 from lunanet.sim.evaluate_matcher import _detect, _setup
@@ -95,7 +96,7 @@ def evaluate_identification(
     catalog: CraterCatalog | None = None,
     index: Any = None,
     config: Any = None,
-    truth_noise_px: float = 0.75,
+    truth_noise_px: float = TRUTH_NOISE_PX,
     truth_false_fraction: float = 0.2,
     truth_drop_fraction: float = 0.0,
     keep_frames: bool = True,

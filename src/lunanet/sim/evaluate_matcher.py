@@ -55,6 +55,7 @@ from lunanet import camera as cm
 from lunanet.catalog import CraterCatalog
 from lunanet.coverage import world_info
 from lunanet.detect.registry import get_detector, reads_truth, run_detector
+from lunanet.detect.truth import TRUTH_NOISE_PX
 from lunanet.errors import ConfigError
 from lunanet.match import MatchConfig, MatchResult, match_craters
 from lunanet.orbit import DEFAULT_ALT_KM
@@ -193,7 +194,7 @@ def calibrate_match_config(
     camera: cm.Camera | None = None,
     catalog: CraterCatalog | None = None,
     base: MatchConfig | None = None,
-    truth_noise_px: float = 0.75,
+    truth_noise_px: float = TRUTH_NOISE_PX,
     truth_false_fraction: float = 0.2,
     truth_drop_fraction: float = 0.0,
 ) -> tuple[MatchConfig, dict[str, Any]]:
@@ -289,7 +290,7 @@ def evaluate_matcher(
     catalog: CraterCatalog | None = None,
     config: MatchConfig | None = None,
     calibrate_frames: int = 0,
-    truth_noise_px: float = 0.75,
+    truth_noise_px: float = TRUTH_NOISE_PX,
     truth_false_fraction: float = 0.2,
     truth_drop_fraction: float = 0.0,
     progress: bool = False,
@@ -369,7 +370,7 @@ def evaluate_matcher_sweep(
     catalog: CraterCatalog | None = None,
     config: MatchConfig | None = None,
     calibrate_frames: int = 0,
-    truth_noise_px: float = 0.75,
+    truth_noise_px: float = TRUTH_NOISE_PX,
     truth_false_fraction: float = 0.2,
     truth_drop_fraction: float = 0.0,
     progress: bool = False,
