@@ -180,11 +180,10 @@ def test_fetch_from_local_server(http_server, tmp_path, monkeypatch, no_shipped_
     monkeypatch.setenv("LUNANET_DATA_URL", http_server)
     cat = load_catalog()
     assert len(cat) == 24520
-    assert (tmp_path / "cache" / "HeadCraters.csv").is_file()
+    assert (tmp_path / "cache" / "catalogs" / "HeadCraters.csv").is_file()
     # Second time it is found in the cache (the server is not needed).
-    assert (
-        find_catalog_file("HeadCraters.csv", fetch=False) == tmp_path / "cache" / "HeadCraters.csv"
-    )
+    cached = tmp_path / "cache" / "catalogs" / "HeadCraters.csv"
+    assert find_catalog_file("HeadCraters.csv", fetch=False) == cached
 
 
 def test_fetch_refuses_corrupt_download(tmp_path, monkeypatch, data_dir, no_shipped_copy):
@@ -202,7 +201,7 @@ def test_fetch_refuses_corrupt_download(tmp_path, monkeypatch, data_dir, no_ship
         monkeypatch.setenv("LUNANET_DATA_URL", f"http://127.0.0.1:{server.server_address[1]}/")
         with pytest.raises(DataNotFoundError, match="download from .*failed"):
             find_catalog_file("HeadCraters.csv")
-        assert not (tmp_path / "cache" / "HeadCraters.csv").exists()
+        assert not (tmp_path / "cache" / "catalogs" / "HeadCraters.csv").exists()
     finally:
         server.shutdown()
         server.server_close()
@@ -403,3 +402,28 @@ def test_a_low_crater_in_the_image_corner_is_visible():
                                min_diameter_px=4.0)
     assert list(idx) == [0]
     np.testing.assert_allclose(ell[0, :2], [3.0, 3.0], atol=0.5)
+
+
+def test_every_cached_kind_has_its_folder_under_the_cache_variable(tmp_path, monkeypatch,
+                                                                   data_dir):
+    """Under $LUNANET_CACHE_DIR, as under the platform's cache, each kind of data has its own
+    folder; a catalog cached at the variable's root (before) is still read."""
+    from lunanet.catalog.data import cache_dir
+    from lunanet.identify.index import index_cache_dir
+    from lunanet.render.dem import dem_cache_dir
+    from lunanet.render.mosaic import wac_cache_dir
+
+    root = tmp_path / "cache"
+    monkeypatch.setenv("LUNANET_CACHE_DIR", str(root))
+    monkeypatch.delenv("LUNANET_DATA_DIR", raising=False)
+    assert [cache_dir(), dem_cache_dir(), index_cache_dir(), wac_cache_dir()] == [
+        root / "catalogs", root / "dem", root / "identify", root / "wac"]
+    (root / "catalogs").mkdir(parents=True)
+    new = root / "catalogs" / "HeadCraters.csv"
+    new.write_bytes((data_dir / "HeadCraters.csv").read_bytes())
+    assert locate_catalog_file("HeadCraters.csv").path == new
+    new.unlink()
+    old = root / "HeadCraters.csv"
+    old.write_bytes((data_dir / "HeadCraters.csv").read_bytes())
+    loc = locate_catalog_file("HeadCraters.csv")
+    assert loc.place == "user cache" and loc.path == old

@@ -109,14 +109,28 @@ def sha256_file(path: str | os.PathLike) -> str:
     return hashlib.sha256(read_catalog_bytes(path)).hexdigest()
 
 
-def cache_dir() -> Path:
-    """Per-user cache folder for fetched catalogs (``LUNANET_CACHE_DIR`` overrides it)."""
+def user_cache_dir(sub: str) -> Path:
+    """The user cache's folder ``sub`` (``catalogs``, ``dem``, ``identify``, ``wac``):
+    ``$LUNANET_CACHE_DIR/<sub>`` when that variable is set, else ``<platformdirs user cache
+    dir>/lunanet/<sub>``. Every cached kind of data has its own folder, under either root."""
     env = os.environ.get(ENV_CACHE_DIR)
     if env:
-        return Path(env).expanduser()
+        return Path(env).expanduser() / sub
     import platformdirs
 
-    return Path(platformdirs.user_cache_dir("lunanet")) / "catalogs"
+    return Path(platformdirs.user_cache_dir("lunanet")) / sub
+
+
+def cache_dir() -> Path:
+    """Per-user cache folder for fetched catalogs: :func:`user_cache_dir` ``("catalogs")``."""
+    return user_cache_dir("catalogs")
+
+
+def legacy_cache_files(name: str) -> list[Path]:
+    """Where a catalog cached under ``$LUNANET_CACHE_DIR`` was before each kind of data had
+    its own folder (the variable's root itself): still read, never written."""
+    env = os.environ.get(ENV_CACHE_DIR)
+    return [Path(env).expanduser() / name] if env else []
 
 
 def _candidates(data_dir: str | os.PathLike | None, name: str) -> list[tuple[str, Path]]:
@@ -127,6 +141,7 @@ def _candidates(data_dir: str | os.PathLike | None, name: str) -> list[tuple[str
     if env:
         out.append((PLACE_ENV, Path(env).expanduser() / name))
     out.append((PLACE_CACHE, cache_dir() / name))
+    out += [(PLACE_CACHE, p) for p in legacy_cache_files(name)]
     out.append((PLACE_SHIPPED, SHIPPED_DIR / (name + SHIPPED_SUFFIX)))
     return out
 

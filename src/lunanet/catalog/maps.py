@@ -53,6 +53,7 @@ from lunanet.catalog.data import (
     PLACE_SHIPPED,
     SHIPPED_DIR,
     cache_dir,
+    legacy_cache_files,
     locate_catalog_file,
     read_catalog_bytes,
 )
@@ -234,6 +235,7 @@ def _lu_candidates(data_dir: str | os.PathLike | None) -> list[tuple[str, Path]]
                 out.append((place, b / LU_FILE))
             out.append((place, b / "lu1319381" / LU_FILE))
     out.append((PLACE_CACHE, cache_dir() / LU_FILE))
+    out += [(PLACE_CACHE, p) for p in legacy_cache_files(LU_FILE)]
     out.append((PLACE_SHIPPED, SHIPPED_DIR / SHIPPED_EXTRACT))
     return out
 

@@ -157,12 +157,9 @@ def band_catalog(catalog: CraterCatalog, focal_px: float, altitude_m: float, *,
 def index_cache_dir() -> Path:
     """Folder of cached indexes: ``$LUNANET_CACHE_DIR/identify``, else the user cache's
     ``lunanet/identify``."""
-    env = os.environ.get(ENV_CACHE_DIR)
-    if env:
-        return Path(env).expanduser() / "identify"
-    import platformdirs
+    from lunanet.catalog.data import user_cache_dir
 
-    return Path(platformdirs.user_cache_dir("lunanet")) / "identify"
+    return user_cache_dir("identify")
 
 
 def catalog_sha256(catalog: CraterCatalog, *, max_separation_km: float = DEFAULT_MAX_SEPARATION_KM,

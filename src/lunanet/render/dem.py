@@ -86,7 +86,7 @@ from pathlib import Path
 import numpy as np
 
 from lunanet import moon
-from lunanet.catalog.data import ENV_CACHE_DIR, ENV_NO_FETCH
+from lunanet.catalog.data import ENV_NO_FETCH
 from lunanet.errors import ConfigError, DataNotFoundError, ImageError
 
 __all__ = [
@@ -305,12 +305,9 @@ def dem_cache_dir() -> Path:
     ``$LUNANET_CACHE_DIR/dem`` when that variable is set, else ``<platformdirs user cache
     dir>/lunanet/dem``.
     """
-    env = os.environ.get(ENV_CACHE_DIR)
-    if env:
-        return Path(env).expanduser() / "dem"
-    import platformdirs
+    from lunanet.catalog.data import user_cache_dir
 
-    return Path(platformdirs.user_cache_dir("lunanet")) / "dem"
+    return user_cache_dir("dem")
 
 
 def shipped_region_path() -> Path:

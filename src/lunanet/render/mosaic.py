@@ -920,14 +920,9 @@ _SUFFIXES = (".tif", ".tiff")
 def wac_cache_dir() -> Path:
     """Per-user cache folder of the WAC mosaic: ``$LUNANET_CACHE_DIR/wac`` when that variable
     is set, else ``<platformdirs user cache dir>/lunanet/wac``."""
-    from lunanet.catalog.data import ENV_CACHE_DIR
+    from lunanet.catalog.data import user_cache_dir
 
-    env = os.environ.get(ENV_CACHE_DIR)
-    if env:
-        return Path(env).expanduser() / "wac"
-    import platformdirs
-
-    return Path(platformdirs.user_cache_dir("lunanet")) / "wac"
+    return user_cache_dir("wac")
 
 
 def _tifs(p: Path) -> list[Path]:
