@@ -787,10 +787,8 @@ class RealWorld(World):
         # hold no more than the 64 px/deg bands: render.dem.Dem.resolved_pixel_m_at), not
         # the finest grid anywhere: a crater the place's DEM cannot show is drawn from a
         # profile. On one plain grid this is the old limit, to the bit.
-        c = np.asarray(craters.center_m, dtype=float).reshape(-1, 3)
-        lat = np.degrees(np.arcsin(np.clip(c[:, 2] / np.linalg.norm(c, axis=1), -1.0, 1.0)))
-        lon = np.degrees(np.arctan2(c[:, 1], c[:, 0]))
-        limit = self.truth_min_dem_px * dem.resolved_pixel_m_at(lat, lon)
+        lat, lon, _ = moon.vector_to_latlon(np.asarray(craters.center_m, float).reshape(-1, 3))
+        limit = self.truth_min_dem_px * dem.resolved_pixel_m_at(np.degrees(lat), np.degrees(lon))
         return is_cat & (2.0 * craters.radius_m >= limit)
 
 

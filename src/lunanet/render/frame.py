@@ -23,9 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from lunanet import moon
-from lunanet.camera import Camera, Pose, nadir_pose, project_craters, project_points
+from lunanet.camera import Camera, Pose, nadir_pose, project_points
 from lunanet.errors import GeometryError
-from lunanet.render.mask import draw_rings
 from lunanet.render.photometry import Sun, sun_vector
 from lunanet.render.sensor import apply_sensor, check_brightness
 from lunanet.render.surface import (
@@ -44,6 +43,7 @@ from lunanet.render.surface import (
     grid_rays,
     roughness_relief,
     shade,
+    truth_and_mask,
     upsample,
     validate_view,
 )
@@ -270,23 +270,10 @@ def render_radiance(
         u = u / max(camera.width, camera.height) + 0.5
         radiance += np.float32(stray_light * RADIANCE_REF) * np.clip(u, 0, 1).astype(np.float32)
 
-    # Truth and mask.
-    ell = project_craters(camera, pose, craters.center_m, craters.radius_m)
-    with np.errstate(invalid="ignore"):
-        mean_r = np.sqrt(ell[:, 2] * ell[:, 3])
-        inside = (
-            (ell[:, 0] >= -0.5) & (ell[:, 0] <= camera.width - 0.5)
-            & (ell[:, 1] >= -0.5) & (ell[:, 1] <= camera.height - 0.5)
-        )
-        sel = np.isfinite(mean_r) & inside & (mean_r >= truth_min_radius_px)
-        ring = np.isfinite(mean_r) & (mean_r >= mask_min_radius_px)
-    if mask_source == "catalog":
-        ring &= craters.catalog_id >= 0
-    truth = FrameTruth(
-        ell[sel], craters.catalog_id[sel].copy(), craters.center_m[sel].copy(),
-        craters.radius_m[sel].copy(),
-    )
-    mask = draw_rings((camera.height, camera.width), ell[ring], width_px=int(mask_width_px))
+    truth, mask = truth_and_mask(
+        craters, camera, pose, truth_min_radius_px=truth_min_radius_px,
+        mask_min_radius_px=mask_min_radius_px, mask_source=mask_source,
+        mask_width_px=mask_width_px)
     return Radiance(
         radiance=radiance,
         mask=mask,
